@@ -27,6 +27,7 @@ COMMANDS = {
     "track": ("engine.cli.track_cmd", "connect to a tracking source and report its health"),
     "autopilot": ("engine.cli.autopilot_cmd", "run a whole simulated procedure"),
     "report": ("engine.cli.report_cmd", "summary of a recorded session"),
+    "record": ("engine.cli.record_cmd", "record a session on the configured tracker and C-arm, without the console"),
 }
 
 

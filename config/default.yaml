@@ -18,13 +18,17 @@ xray:
   source: sim               # sim | dicom | grabber | igtl
   image_to_detector: {flip_horizontal: false, flip_vertical: false, rotate_deg: 0, crop: null, scale: 1.0}
   exposure_s: 0.1           # per-shot exposure used for the fluoroscopy-time estimate
-  latency_s: 0.0
+  latency_s: 0.0            # exposure to the image's arrival (a DICOM export's delay)
   image_px: 768             # simulated shots: half the detector's resolution
   calibration_error_mm: 1.7 # simulated calibration error, as reprojection error at the isocentre
   photons_per_pixel: 20000
   geometry_tolerance: 0.01  # warn when an image's own SDD / pixel spacing differ from carm's by more
   dicom:                    # source dicom: the C-arm's export folder, polled (engine/xray/dicom_source.py)
-    {folder: "", settle_s: 1.0, scan_interval_s: 0.25, max_file_bytes: 536870912}
+    {folder: "", settle_s: 1.0, scan_interval_s: 0.25, max_file_bytes: 536870912,
+     intrinsics: file,        # K from the file's Imager Pixel Spacing and SDD (or: carm)
+     polarity: auto,          # from the file's tags (or: attenuation | intensity)
+     multiframe: last,        # a cine loop: its last frame (or: each)
+     positioner_tolerance_deg: 5.0}   # file's positioner angles vs the tracked C-arm
   grabber:                  # source grabber: the C-arm monitor's video; outside fov_circle is blacked out
     {device: "0", roi: null, fov_circle: null, change_threshold: 6.0, still_threshold: 1.5,
      settle_frames: 5, settle_s: 0.2, bone_dark: true}

@@ -1,10 +1,13 @@
 """Wires the running engine stack to the main window: events in, operator actions out.
 
-Every decision is the engine's: buttons are enabled from ``ProcedureState.allowed``;
-clicks become ``procedure.do(action)``. Events arrive through the :class:`EngineBridge` on
-the GUI thread; high-rate ones (tracking, previews, tool, state) are coalesced so the GUI
-never falls behind. Overlays are recomputed per tracking event without redrawing images.
-GUI thread only.
+The console only paints. Every decision and every projection is the engine's: buttons are
+enabled from ``ProcedureState.allowed``; images arrive as displayed (``shown``) with their
+edge labels and 3D frusta; the live cannula arrives as overlays per shot
+(``OverlayEvent``); the side check as a ``SideCheckEvent``; questions as a
+``ConfirmRequest`` answered with a button of the confirm bar (never a modal dialog).
+Clicks become ``procedure.do(action)``; the demo controls send commands to ``stack.sim``.
+Events arrive through the :class:`EngineBridge` on the GUI thread; high-rate ones are
+coalesced so the GUI never falls behind. GUI thread only.
 """
 
 from __future__ import annotations
@@ -13,22 +16,17 @@ import time
 
 import numpy as np
 from PySide6.QtCore import QObject, QTimer
-from PySide6.QtWidgets import QMessageBox
 
 from console.bridge import EngineBridge
 from console.main_window import SHOT_VIEWS, MainWindow
-from engine.augmentation import trajectory_overlay
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
-from engine.geometry import RigidTransform
-from engine.imagetransform import apply_to_image
-from engine.kinematics import Tool
-from engine.orientation import edge_labels
-from engine.procedure import MessageEvent, ProcedureState, ShotEvent
+from engine.procedure_events import (MessageEvent, OverlayEvent, ProcedureState, RegistrationEvent,
+                                     ShotEvent, SideCheckEvent)
 from engine.workflow_model import VIEW_NAMES
 
-CANNULA_REDRAW_MM, CANNULA_REDRAW_DEG = 1.0, 0.5   # 3D cannula redrawn beyond tracker noise
-MIDLINE_DEADBAND_MM = 10.0   # within this of the midline the cannula's side is not judged
+CANNULA_REDRAW_MM, CANNULA_REDRAW_DEG = 1.0, 0.5   # 3D cannula redrawn beyond tracker noise (paint budget)
 STATE_COLORS = {"ok": "#5fd37a", "stale": "#e8b03a", "lost": "#ff5a5a"}
+UNREGISTERED = "CT not registered to the patient marker: no DRR preview, no CT in 3D"
 PREVIEW_BANNERS = {"frozen": "Preview frozen: {reason}", "no_registration":
                    "CT not registered to the patient marker: no DRR preview",
                    "no_renderer": "No DRR renderer: {reason}", "error": "Preview error: {reason}"}
@@ -62,15 +60,13 @@ class ConsoleController(QObject):
     def __init__(self, win: MainWindow, stack, parent=None):
         super().__init__(parent or win)
         self.win, self.stack, self.cfg = win, stack, stack.cfg
-        self.tool = Tool(self.cfg.tool.tip_mm, self.cfg.tool.n_tool)
         self.shots: dict[str, ShotEvent] = {}
         self.shown: dict[str, str | None] = {k: None for k, _ in SHOT_VIEWS}
+        self.pending_shown: str | None = None
         self.state: ProcedureState | None = None
         self.markers = {}
-        self.tool_ev: ToolPoseEvent | None = None
         self.side_mismatch: str | None = None
-        self.midline_x = self._midline_x()
-        self.confirm = self._confirm_dialog
+        self.overlays: OverlayEvent | None = None
         self.frames = 0
         self._fps_t0, self._fps_n, self.fps = time.perf_counter(), 0, 0.0
         self._last_3d = self._last_tool_3d = 0.0
@@ -78,39 +74,29 @@ class ConsoleController(QObject):
         self._shown_joints = None
         win.view3d.set_max_rate(self.cfg.ui.view3d_max_hz, self.cfg.ui.view3d_multisamples)
         self.block_meter = GuiBlockMeter(self)
-        b = self.bridge = EngineBridge(coalesce=(TrackingEvent, ToolPoseEvent, PreviewFrameEvent, ProcedureState))
+        b = self.bridge = EngineBridge(coalesce=(TrackingEvent, ToolPoseEvent, PreviewFrameEvent, ProcedureState,
+                                                 OverlayEvent))
         b.error_handler = lambda msg: self.win.show_banner(f"Console error: {msg}")
-        b.on(TrackingEvent, self.on_tracking)
-        b.on(ToolPoseEvent, self.on_tool)
-        b.on(PreviewFrameEvent, self.on_preview)
-        b.on(PreviewStatusEvent, self.on_preview_status)
-        b.on(ProcedureState, self.on_state)
-        b.on(ShotEvent, self.on_shot)
-        b.on(MessageEvent, self.on_message)
-        b.on(ErrorEvent, self.on_error)
+        for kind, slot in ((TrackingEvent, self.on_tracking), (ToolPoseEvent, self.on_tool),
+                           (PreviewFrameEvent, self.on_preview), (PreviewStatusEvent, self.on_preview_status),
+                           (ProcedureState, self.on_state), (ShotEvent, self.on_shot),
+                           (OverlayEvent, self.on_overlays), (SideCheckEvent, self.on_side_check),
+                           (RegistrationEvent, self.on_registration), (MessageEvent, self.on_message),
+                           (ErrorEvent, self.on_error)):
+            b.on(kind, slot)
         self._unsub = [stack.engine.subscribe(b.post), stack.procedure.subscribe(b.post)]
         win.workflow_bar.action.connect(self.on_action)
         win.workflow_bar.side_selected.connect(lambda s: self.stack.procedure.do("select_side", s))
+        win.confirm_bar.answered.connect(
+            lambda rid, answer: self.stack.procedure.do("confirm", {"id": rid, "answer": answer}))
         win.backend_label.setText(f"backend {stack.projector.backend}" if stack.projector else "backend —")
-        if win.demo_controls is not None and stack.sim_or is not None:
+        if win.demo_controls is not None and stack.sim is not None:
             dc = win.demo_controls
             dc.carm_changed.connect(self.on_carm_controls)
             dc.tool_changed.connect(self.on_tool_controls)
-            dc.faults_changed.connect(lambda f: self.stack.sim_or.set_faults(**f))
+            dc.faults_changed.connect(lambda f: self.stack.sim.set_faults(**f))
             self.on_carm_controls(dc.carm())
             self.on_tool_controls(dc.tool())
-        if stack.ct is not None:
-            vol_T = (self.cfg.registration.T_P_Pre.inverse() if self.cfg.registration.T_P_Pre else None)
-            win.view3d.set_patient_marker(vol_T)
-
-    def _midline_x(self) -> float:
-        """Patient midline (LPS x, mm): between the plans' entries, else the CT's centre."""
-        ct = self.stack.ct
-        if ct is None:
-            return 0.0
-        if ct.plans and {"left", "right"} <= set(ct.plans):
-            return 0.5 * (ct.plans["left"]["entry"][0] + ct.plans["right"]["entry"][0])
-        return float(ct.volume.center_lps()[0])
 
     def detach(self):
         for u in self._unsub:
@@ -119,41 +105,28 @@ class ConsoleController(QObject):
 
     # -- operator actions ---------------------------------------------------------------
     def on_action(self, name: str):
-        if name == "capture" and self.side_mismatch and not self.confirm(self.side_mismatch):
-            return
         self.stack.procedure.do(name)
 
-    def _confirm_dialog(self, text: str) -> bool:
-        r = QMessageBox.question(self.win, "Side check", f"{text}\n\nTake the X-ray anyway?",
-                                 QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
-                                 QMessageBox.StandardButton.No)
-        return r == QMessageBox.StandardButton.Yes
-
     def on_carm_controls(self, joints: dict):
-        from engine.tracking.carm_kinematics import CArmLimitError
-
-        try:
-            self.stack.sim_or.set_carm(**joints)
-        except CArmLimitError as exc:
-            self.win.status_text.setText(str(exc))
+        r = self.stack.sim.set_carm(**joints)
+        if not r.ok:
+            self.win.status_text.setText(r.message)
 
     def on_tool_controls(self, c: dict):
-        """Cannula from the demo sliders: around the plan's entry of the selected side."""
-        plans = self.stack.ct.plans if self.stack.ct else None
+        """Cannula from the demo sliders, around the selected side's planned entry."""
         side = (self.state.side if self.state and self.state.side else "left")
-        if not plans or side not in plans:
-            return
-        sgn = 1.0 if side == "left" else -1.0            # LPS +x is patient left
-        lat, cau = np.deg2rad(c["lateral_deg"]), np.deg2rad(c["caudal_deg"])
-        d = np.array([sgn * np.sin(lat) * np.cos(cau), -np.cos(lat) * np.cos(cau), -np.sin(cau)])
-        entry = np.asarray(plans[side]["entry"], float) + [sgn * c["entry_dx"], 0.0, c["entry_dz"]]
-        self.stack.sim_or.set_tool_pose(entry + c["depth"] * d, d, frame="pre")
+        r = self.stack.sim.place_cannula(side, **c)
+        if not r.ok:
+            self.win.status_text.setText(r.message)
 
     # -- engine events ------------------------------------------------------------------
     def on_state(self, st: ProcedureState):
+        side_changed = self.state is None or st.side != self.state.side
         self.state = st
-        bar_allowed = dict(st.allowed)
-        self.win.workflow_bar.update_state(bar_allowed, st.side, st.step, dict(st.step_counts))
+        if side_changed and st.side and self.win.demo_controls is not None and self.stack.sim is not None:
+            self.on_tool_controls(self.win.demo_controls.tool())     # the demo cannula goes to that side
+        self.win.workflow_bar.update_state(dict(st.allowed), st.side, st.step, dict(st.step_counts))
+        self.win.confirm_bar.ask(st.confirm)
         view = st.step if st.step in VIEW_NAMES else None
         self.win.drr_panel.title.setText(f"Live DRR — {VIEW_NAMES.get(view, '—')} ({st.side})" if st.side
                                          else "Live DRR — select a side")
@@ -174,12 +147,14 @@ class ConsoleController(QObject):
                          "export the report (File menu)", "warn")
         elif not st.pending:
             p.title.setText("Pending shot")
+            self.pending_shown = None
             p.clear_image()
+            p.set_overlay(None)
             p.set_banner("No pending shot — Capture when the preview looks right", "warn")
             p.info.setText("")
         if st.capture_stopped:
             self.win.show_banner(f"Capture stopped: {st.capture_stopped}")
-        self._update_overlays()
+        self._paint_overlays()
 
     def on_shot(self, ev: ShotEvent):
         self.shots[ev.shot_id] = ev
@@ -187,10 +162,12 @@ class ConsoleController(QObject):
 
     def _show_pending(self, ev: ShotEvent):
         p = self.win.pending_panel
+        self.pending_shown = ev.shot_id
         self._put_image(p, ev)
         p.info.setText(f"shot {ev.shot_id} · {VIEW_NAMES.get(ev.view, ev.view or '—')} · {ev.side or '—'} · "
                        f"{ev.purpose}" + ("" if ev.overlay_ok else " · flagged: no overlay"))
-        p.set_banner(None if ev.overlay_ok else "; ".join(ev.reasons) or "not anchored", "warn")
+        notes = ([] if ev.overlay_ok else [("; ".join(ev.reasons) or "not anchored")]) + list(ev.warnings)
+        p.set_banner("; ".join(notes) or None, "warn")
 
     def _show_shot(self, key: str, sid: str | None):
         p = self.win.shot_panels[key]
@@ -206,36 +183,34 @@ class ConsoleController(QObject):
         self._put_image(p, ev)
         p.info.setText(f"shot {ev.shot_id} · accepted")
         p.set_banner(None if ev.overlay_ok else "Flagged shot: no overlay (" + "; ".join(ev.reasons) + ")", "warn")
-        if ev.T_pre_source is not None:
-            self.win.view3d.set_shot(key, RigidTransform(ev.T_pre_source), ev.K, ev.display, self.cfg.carm.sdd_mm)
+        if ev.frustum is not None:
+            self.win.view3d.set_shot(key, ev.frustum, ev.display)
             self.win.view3d.request_render()
 
-    def _put_image(self, panel, ev: ShotEvent):
-        panel.set_image(apply_to_image(ev.display, self.cfg.display))
-        panel.set_orientation(edge_labels(RigidTransform(ev.T_pre_source), self.cfg.display, ev.display.shape)
-                              if ev.T_pre_source is not None else None)
+    @staticmethod
+    def _put_image(panel, ev: ShotEvent):
+        panel.set_image(ev.shown)
+        panel.set_orientation(dict(ev.labels) if ev.labels else None)
 
     def on_preview(self, ev: PreviewFrameEvent):
         p = self.win.drr_panel
-        p.set_image(apply_to_image(ev.image, self.cfg.display))
-        p.set_orientation(edge_labels(RigidTransform(ev.T_pre_source), self.cfg.display, ev.image.shape))
+        p.set_image(ev.shown if ev.shown is not None else ev.image)
+        p.set_orientation(dict(ev.labels) if ev.labels else None)
         self.frames += 1
         self._fps_n += 1
         now = time.perf_counter()
         if now - self._fps_t0 >= 1.0:
             self.fps, self._fps_n, self._fps_t0 = self._fps_n / (now - self._fps_t0), 0, now
-        latency_ms = (time.monotonic() - ev.t_tracking) * 1e3
+        latency_ms = (self.stack.engine.clock() - ev.t_tracking) * 1e3
         p.info.setText(f"{'AT REST · full quality' if ev.still else 'MOVING · coarse'} · "
                        f"{self.fps:4.1f} fps · render {ev.render_s * 1e3:.0f} ms")
         self.win.render_label.setText(f"render {ev.render_s * 1e3:.0f} ms")
         self.win.latency_label.setText(f"latency {latency_ms:.0f} ms" if 0 <= latency_ms < 10_000 else "latency —")
         # the live frustum follows the C-arm once it rests: redrawing 3D during the hunt
         # would cost the GUI thread 50-150 ms a frame with software OpenGL
-        if ev.still and now - self._last_3d > self.win.view3d.min_interval_s:
+        if ev.still and ev.frustum is not None and now - self._last_3d > self.win.view3d.min_interval_s:
             self._last_3d = now
-            n = self.cfg.drr.preview_px
-            self.win.view3d.set_live_frustum(RigidTransform(ev.T_pre_source), self.stack.preview_K, n, n,
-                                             self.cfg.carm.sdd_mm)
+            self.win.view3d.set_live_frustum(ev.frustum)
             self.win.view3d.request_render()
 
     def on_preview_status(self, ev: PreviewStatusEvent):
@@ -246,8 +221,8 @@ class ConsoleController(QObject):
     def on_tracking(self, ev: TrackingEvent):
         self.markers = dict(ev.markers)
         dc = self.win.demo_controls
-        if dc is not None and self.stack.sim_or is not None:
-            j = self.stack.sim_or.carm_joints()      # moves from scripts or the autopilot show too
+        if dc is not None and self.stack.sim is not None:
+            j = self.stack.sim.carm_joints()          # moves from scripts or the autopilot show too
             if j != self._shown_joints:              # not five slider updates per tracking frame
                 self._shown_joints = j
                 dc.set_carm({k: getattr(j, k) for k in dc.carm()})
@@ -256,19 +231,13 @@ class ConsoleController(QObject):
             state = m.state if m else "lost"
             name = {"carm": "C-arm", "patient": "Patient", "tool": "Cannula"}[role]
             lab.setText(f"<span style='color:{STATE_COLORS[state]}'>●</span> {name} {state}")
-        self._update_overlays()
+        c = ev.clock
+        if c is not None:
+            self.win.clock_label.setText(
+                "tracker clock: its own times not sent" if c.offset_s is None else
+                f"tracker clock {c.offset_s:+.3f} s · jitter {c.jitter_s * 1e3:.1f} ms")
 
     def on_tool(self, ev: ToolPoseEvent):
-        self.tool_ev = ev
-        side = self.state.side if self.state else None
-        self.side_mismatch = None
-        if ev.tip_pre is not None and side:
-            dx = float(ev.tip_pre[0]) - self.midline_x     # LPS +x is the patient's left
-            tool_side = "left" if dx > 0 else "right"
-            if abs(dx) > MIDLINE_DEADBAND_MM and tool_side != side:
-                self.side_mismatch = (f"The cannula is on the patient's {tool_side.upper()} side, "
-                                      f"but the {side.upper()} side is selected.")
-        self.win.side_warning.say(self.side_mismatch, "warn")
         now = time.perf_counter()
         if now - self._last_tool_3d > self.win.view3d.min_interval_s and ev.tip_pre is not None:
             last = self._drawn_tool
@@ -280,18 +249,29 @@ class ConsoleController(QObject):
                 self.win.view3d.set_cannula(ev.tip_pre, ev.axis_pre)
                 self.win.view3d.request_render()
 
-    def _update_overlays(self):
-        pat, tool = self.markers.get("patient"), self.markers.get("tool")
-        T_S_P = RigidTransform(pat.T) if pat is not None and pat.T is not None else None
-        T_S_T = RigidTransform(tool.T) if tool is not None and tool.T is not None else None
-        for key, _ in SHOT_VIEWS:
-            p = self.win.shot_panels[key]
-            ev = self.shots.get(self.shown[key]) if self.shown[key] else None
-            if ev is None or not ev.overlay_ok or T_S_P is None or T_S_T is None:
-                p.set_overlay(None)
-                continue
-            p.set_overlay(trajectory_overlay(ev.K, ev.display.shape, RigidTransform(ev.T_P_source), T_S_T,
-                                             T_S_P, self.tool, display=self.cfg.display))
+    def on_side_check(self, ev: SideCheckEvent):
+        self.side_mismatch = ev.warning
+        self.win.side_warning.say(ev.warning, "warn")
+
+    def on_overlays(self, ev: OverlayEvent):
+        self.overlays = ev
+        self._paint_overlays()
+
+    def _paint_overlays(self):
+        ev = self.overlays
+        panels = [(self.win.shot_panels[k], self.shown[k]) for k, _ in SHOT_VIEWS]
+        panels.append((self.win.pending_panel, self.pending_shown))
+        for panel, sid in panels:
+            panel.set_overlay(ev.overlays.get(sid) if ev is not None and sid else None)
+
+    def on_registration(self, ev: RegistrationEvent):
+        self.win.view3d.set_patient_marker(ev.T_pre_P)
+        self.win.view3d.set_bone_visible(ev.known)
+        if not ev.known:
+            self.win.show_banner(UNREGISTERED, "warn")
+        elif self.win.banner.text() == UNREGISTERED:
+            self.win.show_banner(None)
+        self.win.registration_label.setText(f"registration: {ev.method}" if ev.known else "registration: unknown")
 
     def on_message(self, ev: MessageEvent):
         self.win.status_text.setText(ev.text)

@@ -14,6 +14,7 @@ from PySide6.QtWidgets import (QDockWidget, QGridLayout, QHBoxLayout, QLabel, QM
                                QProgressBar, QPushButton, QScrollArea, QVBoxLayout, QWidget)
 
 from console.panels.banner import Banner
+from console.panels.confirm_bar import ConfirmBar
 from console.panels.demo_controls import DemoControls
 from console.panels.image_panel import ImagePanel
 from console.panels.view3d import PRESETS, View3D
@@ -42,6 +43,8 @@ class MainWindow(QMainWindow):
         outer.setContentsMargins(4, 4, 4, 4)
         self.banner = Banner()
         outer.addWidget(self.banner)
+        self.confirm_bar = ConfirmBar()
+        outer.addWidget(self.confirm_bar)
         grid = QGridLayout()
         grid.setSpacing(4)
         self.workflow_bar = WorkflowBar()
@@ -112,8 +115,11 @@ class MainWindow(QMainWindow):
         self.render_label = QLabel("render —")
         self.latency_label = QLabel("latency —")
         self.backend_label = QLabel("backend —")
+        self.clock_label = QLabel("")
+        self.registration_label = QLabel("registration —")
         self.status_text = QLabel("Starting ...")
-        for w in (self.render_label, self.latency_label, self.backend_label):
+        for w in (self.render_label, self.latency_label, self.backend_label, self.clock_label,
+                  self.registration_label):
             sb.addWidget(w)
         sb.addWidget(self.status_text, 1)
         self.progress = QProgressBar()
@@ -148,10 +154,7 @@ class MainWindow(QMainWindow):
 
     def on_ct_loaded(self, ct, poly):
         self.ct = ct
-        if self.cfg.registration.state != "known":
-            self.show_banner("CT not registered to the patient marker: no DRR preview, no CT in 3D", "warn")
-        else:
-            self.view3d.set_bone_surface(poly)
+        self.view3d.set_bone_surface(poly)
         v = ct.volume
         self.status_text.setText(f"CT: {ct.label}  {v.shape[0]}×{v.shape[1]}×{v.shape[2]} voxels, "
                                  f"{'×'.join(f'{s:.2g}' for s in v.spacing)} mm")

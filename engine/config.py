@@ -147,13 +147,23 @@ class XRayDicom:
     """DICOM input (engine/xray/dicom_source.py): the C-arm's export folder, watched by polling.
 
     A file is read once its size and mtime have held still for ``settle_s``; files already
-    in the folder when watching starts are old exports and are left alone.
+    in the folder when watching starts are old exports and are left alone. Geometry comes
+    from the file (engine/xray/dicom_read.py): ``intrinsics`` "file" (Imager Pixel Spacing
+    and SDD) or "carm" (the configured, calibrated C-arm); ``polarity`` "auto" (the file's
+    tags), "attenuation" (larger = more attenuation) or "intensity" (inverted);
+    ``multiframe`` "last" (last-image hold) or "each" (every frame a shot);
+    ``positioner_tolerance_deg``: warn when the file's positioner angles and the tracked
+    C-arm disagree about the rotation between shots by more.
     """
 
     folder: str = ""                                       # "" = none watched (files imported on demand)
     settle_s: Annotated[float, Range(0, 600)] = 1.0
     scan_interval_s: Annotated[float, Range(0, 60)] = 0.25
     max_file_bytes: Annotated[int, Range(1024, 1 << 34)] = 512 << 20
+    intrinsics: Literal["file", "carm"] = "file"
+    polarity: Literal["auto", "attenuation", "intensity"] = "auto"
+    multiframe: Literal["last", "each"] = "last"
+    positioner_tolerance_deg: Annotated[float, Range(0, 180)] = 5.0
 
 
 @dataclass(frozen=True)

@@ -44,11 +44,14 @@ class MarkerView:
 
 @dataclass(frozen=True, eq=False)
 class TrackingEvent:
-    """Per-role marker states and live poses, after each batch of tracking samples."""
+    """Per-role marker states and live poses, after each batch of tracking samples.
+    ``clock``: how the tracker's own clock maps onto ours (``clock_sync.ClockSyncStatus``),
+    None for sources on our clock (the simulated OR, replays)."""
 
     t: float
     markers: Mapping[str, MarkerView]
     samples: int
+    clock: object = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +92,9 @@ class PreviewRequestEvent:
 
 @dataclass(frozen=True, eq=False)
 class PreviewFrameEvent:
-    """A rendered preview and the pose it was rendered for (``T_pre_source``)."""
+    """A rendered preview and the pose it was rendered for (``T_pre_source``). ``image``:
+    uint8 in the detector frame; ``shown``/``labels``/``frustum``: as displayed, the edges'
+    patient directions and the view's cone in the CT (``engine.presentation``)."""
 
     request_id: int
     t_request: float
@@ -99,6 +104,9 @@ class PreviewFrameEvent:
     still: bool
     image: np.ndarray
     render_s: float
+    shown: np.ndarray | None = None
+    labels: Mapping[str, str] | None = None
+    frustum: object = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,21 +1,28 @@
-"""OpenIGTLink framing shared by our socket readers: bounded reads, size limits, CRC, v2 bodies.
+"""OpenIGTLink framing, the one implementation: header, bounded reads, CRC, v2 bodies, contents.
 
-The wire format (58-byte header, CRC-64 ECMA-182 of the body, v2 extended header and
-metadata) and its parsing helpers are those of ``engine.tracking.igtl_client`` (imported
-from there, not written twice); this module adds what a second reader needs as plain
-functions: :func:`read_message` (one whole, checked message) and :func:`client_loop`
-(connect out, back off exponentially, hand each connection to a session function).
+Used by the tracking client (``engine.tracking.igtl_client``: TRANSFORM, TDATA) and the
+X-ray IMAGE source (``engine.xray.igtl_image``); nothing else parses OpenIGTLink bytes.
+
+Wire format: a 58-byte big-endian header (version, type, device name, timestamp as 32.32
+fixed point seconds, body size, CRC-64 ECMA-182 of the body — polynomial
+0x42F0E1EBA9EA3693, as in OpenIGTLink's ``igtl_util.c``; pyigtl's ``CRC64``), then the body.
+Header versions 1 and 2 are accepted (protocol version 3 still sends header version 2); a
+version-2 body carries a 12-byte extended header, the content, then metadata.
+Bounded: a body may not exceed the caller's limit for its type, checked before a byte of
+it is read, so a header can never make us allocate what it merely claims.
 
 Errors: :class:`WireError` with ``resync=True`` means the stream cannot be trusted past
 this point (garbage header, oversize body, truncation): close and reconnect — OpenIGTLink
 has no sync marker. ``resync=False`` (a bad CRC) means the message was consumed whole and
-may be dropped while the stream goes on. Any thread; each socket read by one thread.
+may be dropped while the stream goes on. Content decoders raise ``ValueError``.
+Any thread; each socket read by one thread.
 """
 
 from __future__ import annotations
 
 import logging
 import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -24,12 +31,19 @@ from typing import Callable
 from pyigtl.messages import CRC64
 
 from engine.config import IgtlTracking
-from engine.tracking.igtl_client import EXT_HEADER, HEADER, _name, parse_metadata
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EXT_HEADER", "HEADER", "Header", "WireError", "client_loop", "parse_header",
-           "parse_metadata", "read_message", "recv_exact", "split_body"]
+HEADER = struct.Struct(">H12s20sIIQQ")      # 58 bytes
+EXT_HEADER = struct.Struct(">HHII")         # v2 extended header, 12 bytes
+TRANSFORM = struct.Struct(">12f")           # R11 R21 R31 R12 R22 R32 R13 R23 R33 TX TY TZ
+TDATA_ELEMENT = struct.Struct(">20sBB12f")  # name, type, reserved, the TRANSFORM's 12 floats: 70 bytes
+HEADER_VERSIONS = (1, 2)
+TDATA_TYPES = {1: "tracker", 2: "6d", 3: "3d", 4: "5d"}
+
+__all__ = ["EXT_HEADER", "HEADER", "HEADER_VERSIONS", "Header", "TRANSFORM", "WireError",
+           "client_loop", "decode_tdata", "decode_transform", "parse_header", "parse_metadata",
+           "read_message", "recv_exact", "split_body"]
 
 
 class WireError(Exception):
@@ -42,7 +56,7 @@ class WireError(Exception):
 
 @dataclass(frozen=True)
 class Header:
-    """A checked message header. ``timestamp``: sender's clock (Unix s) or None if unset."""
+    """A checked message header. ``timestamp``: sender's clock (s) or None if unset (0)."""
 
     version: int
     type: str
@@ -52,11 +66,19 @@ class Header:
     crc: int
 
 
+def ascii_name(raw: bytes) -> str | None:
+    """A NUL-padded ASCII name field, or None if it holds anything but printable ASCII."""
+    s = raw.rstrip(b"\0")
+    if b"\0" in s or any(c < 0x20 or c > 0x7E for c in s):
+        return None
+    return s.decode("ascii")
+
+
 def parse_header(raw: bytes, limit_for: Callable[[str], int]) -> Header:
     """Validate a 58-byte header (version, ASCII names, body size within ``limit_for(type)``)."""
     version, mtype, dev, sec, frac, size, crc = HEADER.unpack(raw)
-    mtype_s, device = _name(mtype), _name(dev)
-    if version not in (1, 2, 3) or not mtype_s or device is None:
+    mtype_s, device = ascii_name(mtype), ascii_name(dev)
+    if version not in HEADER_VERSIONS or not mtype_s or device is None:
         raise WireError("bad header (garbage bytes?)", resync=True)
     limit = limit_for(mtype_s)
     if size > limit:
@@ -109,8 +131,29 @@ def read_message(sock: socket.socket, stop: threading.Event, limit_for: Callable
     return head, body
 
 
+def parse_metadata(blob: bytes) -> dict[str, str]:
+    """v2 metadata: count, then (key size, encoding, value size) entries, then keys and values."""
+    if len(blob) < 2:
+        raise ValueError("metadata header too short")
+    (n,) = struct.unpack_from(">H", blob, 0)
+    if 2 + 8 * n > len(blob):
+        raise ValueError("metadata index overruns the body")
+    off, entries = 2, []
+    for _ in range(n):
+        entries.append(struct.unpack_from(">HHI", blob, off))
+        off += 8
+    out = {}
+    for ksize, _enc, vsize in entries:
+        if off + ksize + vsize > len(blob):
+            raise ValueError("metadata overruns the body")
+        key = blob[off:off + ksize].decode("utf-8", "replace")
+        out[key] = blob[off + ksize:off + ksize + vsize].decode("utf-8", "replace")
+        off += ksize + vsize
+    return out
+
+
 def split_body(head: Header, body: bytes) -> tuple[bytes, dict[str, str]]:
-    """(content, metadata) of a body: v2+ bodies carry an extended header and metadata."""
+    """(content, metadata) of a body: v2 bodies carry an extended header and metadata."""
     if head.version < 2:
         return body, {}
     if len(body) < EXT_HEADER.size:
@@ -120,6 +163,35 @@ def split_body(head: Header, body: bytes) -> tuple[bytes, dict[str, str]]:
         raise ValueError("extended header sizes do not fit the body")
     meta = parse_metadata(body[len(body) - mh - mb:]) if mh + mb else {}
     return body[ext:len(body) - mh - mb], meta
+
+
+def _matrix(v) -> list[list[float]]:
+    """The 12 TRANSFORM floats (column-major rotation, then translation) as a 4x4."""
+    return [[v[0], v[3], v[6], v[9]], [v[1], v[4], v[7], v[10]], [v[2], v[5], v[8], v[11]],
+            [0.0, 0.0, 0.0, 1.0]]
+
+
+def decode_transform(content: bytes) -> list[list[float]]:
+    """A TRANSFORM content (48 bytes) as a 4x4 (rows); ValueError if the size is wrong."""
+    if len(content) != TRANSFORM.size:
+        raise ValueError(f"TRANSFORM content of {len(content)} bytes, not {TRANSFORM.size}")
+    return _matrix(TRANSFORM.unpack(content))
+
+
+def decode_tdata(content: bytes) -> list[tuple[str, str, list[list[float]]]]:
+    """A TDATA content (several tools in one message, 70 bytes each) as (name, type, 4x4)."""
+    n, rest = divmod(len(content), TDATA_ELEMENT.size)
+    if rest or n == 0:
+        raise ValueError(f"TDATA content of {len(content)} bytes is not a whole number of "
+                         f"{TDATA_ELEMENT.size}-byte elements")
+    out = []
+    for i in range(n):
+        raw_name, kind, _, *v = TDATA_ELEMENT.unpack_from(content, i * TDATA_ELEMENT.size)
+        name = ascii_name(raw_name)
+        if not name:
+            raise ValueError(f"TDATA element {i}: name is not ASCII")
+        out.append((name, TDATA_TYPES.get(kind, f"type {kind}"), _matrix(v)))
+    return out
 
 
 def client_loop(host: str, port: int, settings: IgtlTracking, stop: threading.Event,
@@ -146,6 +218,10 @@ def client_loop(host: str, port: int, settings: IgtlTracking, stop: threading.Ev
             useful = session(sock)
         finally:
             on_event("disconnected")
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
             sock.close()
         if stop.is_set():
             break

@@ -4,7 +4,11 @@ One worker thread ("procedure") owns the :class:`~engine.session.Session` (which
 thread-safe): every action the console or the autopilot sends is queued with :meth:`do`
 and executed there, in order; X-ray images from sources that deliver on their own (DICOM
 folder, frame grabber, IGTL) are polled there too. Results are published as immutable
-events to subscribers (called on the worker thread; the Qt bridge re-posts them).
+events (``engine.procedure_events``) to subscribers (called on the worker thread, or on
+the engine thread for the live overlays and side check of :mod:`engine.procedure_live`;
+the Qt bridge re-posts them). Every decision the console shows is made here: what is
+allowed, which shots are in view, the side check, the questions to answer before a
+capture (:class:`ConfirmRequest`: never a modal dialog), each shot's checks.
 An exposure is never refused: a capture always ends as a recorded shot (or, when the disk
 fails, as an error that stops capture with nothing already written lost).
 """
@@ -15,9 +19,8 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Callable, Mapping, Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -25,74 +28,37 @@ from engine.config import Config
 from engine.drr.display import DisplaySettings, to_display
 from engine.events import ErrorEvent, ro
 from engine.geometry import RigidTransform
+from engine.presentation import present
+from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
+                                     ShotEvent)
+from engine.procedure_live import LiveView
+from engine.registration_state import CurrentRegistration, RegistrationInfo
 from engine.workflow_model import WorkflowError
 from engine.xray import shot_poses
+from engine.xray.positioner_check import PositionerCheck
 
 log = logging.getLogger(__name__)
 
-
-@dataclass(frozen=True, eq=False)
-class ProcedureState:
-    """What the console shows and enables: the active side, its step and view state, what is
-    allowed (action -> (ok, reason)), shots per step, each side's accepted shot ids."""
-
-    t: float
-    side: Optional[str]
-    step: Optional[str]
-    view_state: Optional[str]
-    allowed: Mapping[str, tuple]
-    step_counts: Mapping[str, int]
-    accepted: Mapping[str, Mapping[str, str]]
-    pending: Optional[str]
-    drilling: bool
-    capture_stopped: Optional[str]
-
-
-@dataclass(frozen=True, eq=False)
-class ShotEvent:
-    """A recorded exposure. ``image``: detector frame, larger = more attenuation;
-    ``display``: uint8 as the monitor shows it (bone dark or bright per config, detector
-    frame: the display transform is the console's); ``T_P_source``/``T_pre_source`` (4x4)
-    None when not anchored / not registered; ``overlay_ok`` False for flagged shots."""
-
-    shot_id: str
-    side: Optional[str]
-    view: Optional[str]
-    purpose: str
-    image: np.ndarray
-    display: np.ndarray
-    K: np.ndarray
-    T_P_source: Optional[np.ndarray]
-    T_pre_source: Optional[np.ndarray]
-    overlay_ok: bool
-    reasons: tuple
-    t_exposure: float
-
-
-@dataclass(frozen=True, eq=False)
-class MessageEvent:
-    """A one-line message for the operator: ``level`` info | warn | error."""
-
-    t: float
-    level: str
-    text: str
+__all__ = ["ConfirmRequest", "MessageEvent", "Procedure", "ProcedureState", "ShotEvent"]
 
 
 class Procedure:
-    """Construct, ``subscribe``, ``start()``; ``do(action, arg)`` from any thread; ``stop()``.
+    """Construct, ``subscribe``, ``attach(engine)``, ``start()``; ``do(action, arg)`` from any
+    thread; ``stop()``.
 
-    ``states``: the engine's marker watchdog (pose history for the shot-pose rule);
-    ``T_P_Pre``: the registration (None: unknown) for ``T_pre_source`` of shots.
+    ``states``: the engine's marker watchdog (read only: pose history for the shot-pose
+    rule); ``registration``: the registration's owner (``T_pre_source`` of shots);
+    ``midline``: the patient's midline (CT LPS x, mm) for the side check.
     """
 
     def __init__(self, cfg: Config, session, xray_source, states, *,
-                 T_P_Pre: Optional[RigidTransform] = None, clock: Callable[[], float] = time.monotonic,
-                 poll_s: float = 0.05):
+                 registration: Optional[CurrentRegistration] = None, midline: float = 0.0,
+                 clock: Callable[[], float] = time.monotonic, poll_s: float = 0.05):
         self.cfg = cfg
         self.session = session
         self.xray = xray_source
         self.states = states
-        self.T_P_Pre = T_P_Pre
+        self.registration = registration or CurrentRegistration.from_config(cfg, clock)
         self.clock = clock
         self.poll_s = poll_s
         self._display = DisplaySettings(bone_dark=cfg.drr.bone_dark)
@@ -104,12 +70,21 @@ class Procedure:
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
         self._state: Optional[ProcedureState] = None
+        self._confirm: Optional[ConfirmRequest] = None
+        self._confirm_ids = 0
+        self._positioner = PositionerCheck(cfg.xray.dicom.positioner_tolerance_deg)
+        self.live = LiveView(cfg, midline, self._publish, clock)
         self.shots: dict[str, ShotEvent] = {}
+        self._unsub_reg = self.registration.subscribe(lambda info: self.do("_registration", info))
 
     # -- plumbing -----------------------------------------------------------------------
     def subscribe(self, cb: Callable) -> Callable[[], None]:
         self._subs.append(cb)
         return lambda: self._subs.remove(cb)
+
+    def attach(self, engine) -> Callable[[], None]:
+        """Hear the engine's tracking and tool events (the live overlays and side check)."""
+        return engine.subscribe(self.live.on_event)
 
     def _publish(self, ev) -> None:
         for cb in list(self._subs):
@@ -128,6 +103,7 @@ class Procedure:
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="procedure", daemon=True)
         self._thread.start()
+        self.do("_registration", self.registration.get())
         self.do("_state")
 
     def stop(self, timeout: float = 2.0) -> bool:
@@ -142,7 +118,8 @@ class Procedure:
         return ok
 
     def do(self, action: str, arg=None) -> None:
-        """Queue an operator action (``capture``, ``accept``, ... as in Session.do). Any thread."""
+        """Queue an operator action (``capture``, ``accept``, ... as in Session.do, and
+        ``confirm`` with ``{"id", "answer"}``). Any thread."""
         with self._lock:
             self._busy += 1
         self._q.put((action, arg))
@@ -185,20 +162,22 @@ class Procedure:
     def _execute(self, action: str, arg) -> None:
         if action == "_state":
             self._publish_state()
-            return
-        if action == "capture":
-            self._capture(arg or {})
-            return
-        if action == "export_report":
+        elif action == "_registration":
+            self._on_registration(arg)
+        elif action == "capture":
+            self._capture(dict(arg or {}))
+        elif action == "confirm":
+            self._answer(arg or {})
+        elif action == "export_report":
             self._export(arg)
-            return
-        try:
-            self.session.do(action, arg)
-            if action == "start_drilling":
-                self._store_overlays()
-        except WorkflowError as exc:
-            self._publish(MessageEvent(self.clock(), "warn", exc.reason))
-        self._publish_state()
+        else:
+            try:
+                self.session.do(action, arg)
+                if action == "start_drilling":
+                    self._store_overlays()
+            except WorkflowError as exc:
+                self._publish(MessageEvent(self.clock(), "warn", exc.reason))
+            self._publish_state()
 
     def _export(self, folder) -> None:
         from engine.report import build_report, write_exports
@@ -211,14 +190,69 @@ class Procedure:
             return
         self._publish(MessageEvent(self.clock(), "info", "report written: " + ", ".join(str(p) for p in paths.values())))
 
+    def _on_registration(self, info: RegistrationInfo) -> None:
+        """Publish the registration; a change made while running goes into the journal."""
+        T = info.T_P_Pre.matrix if info.T_P_Pre is not None else None
+        if info.version > 0:
+            self.session.note_registration(T, info.method, json_safe(dict(info.details)))
+        inv = info.T_P_Pre.inverse().matrix if info.T_P_Pre is not None else None
+        self._publish(RegistrationEvent(self.clock(), info.known, ro(T), info.method, info.details, ro(inv)))
+
+    # -- capture and its questions -------------------------------------------------------
     def _capture(self, meta: dict) -> None:
         if not getattr(self.xray, "can_shoot", False):
             self._publish(MessageEvent(self.clock(), "warn",
                                        f"exposures come from the C-arm ({self.xray.name}); take the X-ray there"))
             return
-        self.xray.shoot(**meta)        # delivered through poll(), like every other source
+        question = self._question_before_capture(meta)
+        if question is not None:
+            self._confirm = question
+            self._publish_state()
+            return
+        self.xray.shoot(**{k: v for k, v in meta.items() if k != "confirmed"})
         self._collect_images()
 
+    def _question_before_capture(self, meta: dict) -> Optional[ConfirmRequest]:
+        """What must be answered before this exposure: the side (none selected yet) or a
+        cannula on the other side than the selected one. None: shoot."""
+        confirmed = set(meta.get("confirmed", ()))
+        wf = self.session.workflow
+        if wf.active is None and "side" not in confirmed:
+            return self._ask("choose_side", "No side is selected. Which side is this X-ray for?",
+                             (("left", "LEFT side"), ("right", "RIGHT side"), ("none", "No side")))
+        warning = self.live.side_warning()
+        if warning and "side_mismatch" not in confirmed:
+            return self._ask("side_mismatch", f"{warning} Take the X-ray anyway?",
+                             (("capture", "Take the X-ray"), ("cancel", "Cancel")))
+        return None
+
+    def _ask(self, kind: str, text: str, options: tuple) -> ConfirmRequest:
+        self._confirm_ids += 1
+        return ConfirmRequest(self._confirm_ids, kind, text, options)
+
+    def _answer(self, arg: dict) -> None:
+        q = self._confirm
+        if q is None or arg.get("id") != q.id or arg.get("answer") not in {a for a, _ in q.options}:
+            self._publish(MessageEvent(self.clock(), "warn", "that question is no longer open"))
+            self._publish_state()
+            return
+        self._confirm = None
+        answer = arg["answer"]
+        confirmed = set(arg.get("confirmed", ()))
+        if q.kind == "choose_side":
+            confirmed.add("side")
+            if answer in ("left", "right"):
+                self.session.do("select_side", answer)
+        elif answer == "cancel":
+            self._publish(MessageEvent(self.clock(), "info", "X-ray not taken"))
+            self._publish_state()
+            return
+        else:
+            confirmed.add("side_mismatch")
+        self._capture({"confirmed": tuple(confirmed)})
+        self._publish_state()
+
+    # -- recording ------------------------------------------------------------------------
     def _collect_images(self) -> None:
         for img in self.xray.poll():
             self._record(img)
@@ -227,25 +261,39 @@ class Procedure:
         from engine.session import SessionWriteError
 
         poses = shot_poses(self.states, img.t_exposure, self.cfg)
+        warnings = list(img.warnings)
+        if img.meta.get("patient"):
+            w = self.session.check_patient(img.meta["patient"])
+            if w:
+                warnings.append(w)
+        if "positioner_deg" in img.meta and poses.T_P_source is not None:
+            w = self._positioner.check(img.meta["positioner_deg"], poses.T_P_source)
+            if w:
+                warnings.append(w)
         tracker = {m: (p.T.matrix if p.T is not None else None) for m, p in poses.tracker_poses.items()}
         try:
             rec = self.session.record_shot(
                 img.image, img.K, poses.T_P_source, tracker,
                 flags={"moved": poses.moved, "stale": poses.stale},
                 timestamps={"exposure": img.t_exposure, "utc": time.time()},
-                exposure_s=img.exposure_s)
+                exposure_s=img.exposure_s,
+                source_meta=json_safe({**{k: v for k, v in img.meta.items() if k != "patient"},
+                                       "warnings": warnings}))
         except SessionWriteError as exc:
             self._publish(MessageEvent(self.clock(), "error", f"capture stopped: {exc}"))
             self._publish_state()
             return
         ev = self._shot_event(rec.shot_id, rec.tag, img.image, img.K, poses.T_P_source, poses.overlay_ok,
-                              poses.reasons, img.t_exposure, img.meta.get("fov_circle_px"))
+                              poses.reasons, img.t_exposure, img.meta.get("fov_circle_px"), tuple(warnings))
         self._publish(ev)
         if poses.reasons:
             self._publish(MessageEvent(self.clock(), "warn", "shot flagged, no overlay: " + "; ".join(poses.reasons)))
+        for w in warnings:
+            self._publish(MessageEvent(self.clock(), "warn", f"shot {rec.shot_id}: {w}"))
         self._publish_state()
 
-    def _shot_event(self, shot_id, tag, image, K, T_P_source, overlay_ok, reasons, t_exposure, circle) -> ShotEvent:
+    def _shot_event(self, shot_id, tag, image, K, T_P_source, overlay_ok, reasons, t_exposure, circle,
+                    warnings=()) -> ShotEvent:
         """The event for a shot (kept in ``self.shots``); display black outside the FOV circle."""
         from engine.xray.source import fov_mask
 
@@ -253,11 +301,14 @@ class Procedure:
         if circle is not None:
             display[~fov_mask(display.shape, circle)] = 0
         T_pre = None
-        if T_P_source is not None and self.T_P_Pre is not None:
-            T_pre = (self.T_P_Pre.inverse() @ T_P_source).matrix
+        reg = self.registration.T_P_Pre
+        if T_P_source is not None and reg is not None:
+            T_pre = reg.inverse() @ T_P_source
+        p = present(display, T_pre, K, self.cfg.display, self.cfg.carm.sdd_mm)
         ev = ShotEvent(shot_id, tag.side, tag.view, tag.purpose, ro(image, np.float32), ro(display, np.uint8),
-                       ro(K), ro(T_P_source.matrix) if T_P_source is not None else None, ro(T_pre),
-                       overlay_ok, tuple(reasons), t_exposure)
+                       ro(K), ro(T_P_source.matrix) if T_P_source is not None else None,
+                       ro(T_pre.matrix) if T_pre is not None else None, overlay_ok, tuple(reasons), t_exposure,
+                       p.shown, p.labels, p.frustum, tuple(warnings))
         self.shots[shot_id] = ev
         return ev
 
@@ -279,32 +330,40 @@ class Procedure:
             T_P_source = RigidTransform(np.asarray(T, float)) if T is not None else None
             flags = meta.get("flags") or {}
             reasons = tuple(k for k in ("moved", "stale") if flags.get(k))
-            circle = default_fov_circle(self.cfg.carm, image.shape) if self.cfg.xray.source == "sim" else None
+            source = meta.get("source") or {}
+            circle = source.get("fov_circle_px")
+            if circle is None and self.cfg.xray.source == "sim":
+                circle = default_fov_circle(self.cfg.carm, image.shape)
             ev = self._shot_event(sid, ShotTag.from_dict(meta.get("tag") or {}), image,
                                   np.asarray(meta["K"], float), T_P_source,
                                   T_P_source is not None and not reasons, reasons,
-                                  float((meta.get("timestamps") or {}).get("exposure", 0.0)), circle)
+                                  float((meta.get("timestamps") or {}).get("exposure", 0.0)), circle,
+                                  tuple(source.get("warnings") or ()))
             self._publish(ev)
 
     def _store_overlays(self) -> None:
         """At drilling start, keep the aligned trajectory on each accepted shot (report thumbnails)."""
-        from engine.augmentation import trajectory_overlay
-        from engine.kinematics import Tool
-
-        tool_st = self.states.status(self.cfg.markers.tool)
-        pat_st = self.states.status(self.cfg.markers.patient)
-        if tool_st.T is None or pat_st.T is None:
-            return
-        tool = Tool(self.cfg.tool.tip_mm, self.cfg.tool.n_tool)
         side = self.session.workflow.side()
         for view, sid in (side.accepted.items() if side else ()):
             ev = self.shots.get(sid)
-            if ev is None or not ev.overlay_ok:
+            if ev is None:
                 continue
-            ov = trajectory_overlay(ev.K, ev.image.shape, RigidTransform(ev.T_P_source), tool_st.T,
-                                    pat_st.T, tool, length_mm=90.0, samples=10)
-            if ov.visible:
+            ov, _ = self.live.overlay_now(ev, display=False)
+            if ov is not None and ov.visible:
                 self.session.set_overlay(sid, ov.axis)
+
+    # -- state ----------------------------------------------------------------------------
+    def _in_view(self, side: Optional[str], pending: Optional[str]) -> dict[str, ShotEvent]:
+        """The shots the console shows: the side's accepted views, and the pending shot
+        (or, once the side is done, its last shot)."""
+        wf = self.session.workflow
+        ids = list(wf.sides[side].accepted.values()) if side else []
+        if pending:
+            ids.append(pending)
+        elif side and wf.sides[side].step == "done":
+            last = [sid for sid, e in self.shots.items() if e.side == side]
+            ids += last[-1:]
+        return {sid: self.shots[sid] for sid in ids if sid in self.shots}
 
     def _publish_state(self) -> None:
         wf = self.session.workflow
@@ -312,13 +371,31 @@ class Procedure:
         allowed = {k: (a.ok, a.reason) for k, a in self.session.allowed_actions().items()}
         if not getattr(self.xray, "can_shoot", False):
             allowed["capture"] = (False, f"exposures come from the C-arm ({self.xray.name})")
+        pending = side.pending if side else None
+        summaries = {s: MappingProxyType(wf.summary(s)) for s in wf.sides if wf.sides[s].step == "done"}
         st = ProcedureState(
             t=self.clock(), side=wf.active, step=side.step if side else None,
             view_state=wf.view_state(), allowed=MappingProxyType(allowed),
             step_counts=MappingProxyType(dict(wf.step_counts()) if wf.active else {}),
             accepted=MappingProxyType({s: MappingProxyType(dict(wf.sides[s].accepted)) for s in wf.sides}),
-            pending=side.pending if side else None,
-            drilling=bool(side and side.drill == "drilling"),
-            capture_stopped=self.session.capture_stopped)
+            pending=pending, drilling=bool(side and side.drill == "drilling"),
+            capture_stopped=self.session.capture_stopped, confirm=self._confirm,
+            summaries=MappingProxyType(summaries))
         self._state = st
+        self.live.set_view(wf.active, self._in_view(wf.active, pending))
         self._publish(st)
+
+
+def json_safe(obj):
+    """A JSON-able copy of source metadata (numpy values to lists/floats; others to str)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return str(obj)

@@ -31,6 +31,7 @@ from engine.events import (ErrorEvent, Event, MarkerView, PreviewFrameEvent, Pre
                            PreviewStatusEvent, ToolPoseEvent, TrackingEvent, frozen_map, ro)
 from engine.geometry import RigidTransform
 from engine.preview_worker import LatestWinsWorker, RenderRequest, RenderResult
+from engine.registration_state import CurrentRegistration
 from engine.tracking.source import TrackingSource
 from engine.tracking.state import MarkerStates
 
@@ -55,14 +56,19 @@ class Engine:
     """Owns a tracking source, the watchdog (``self.states``) and the preview pipeline."""
 
     def __init__(self, source: TrackingSource, *, markers: dict[str, str], T_C_Source: RigidTransform,
-                 tool: kin.Tool, T_P_Pre: RigidTransform | None = None, renderer: Renderer | None = None,
+                 tool: kin.Tool, T_P_Pre: RigidTransform | None = None,
+                 registration: CurrentRegistration | None = None, renderer: Renderer | None = None,
                  stale_after_s: float = 0.5, still_s: float = 0.25, sdd_mm: float = 1020.0,
                  source_to_isocenter_mm: float = 600.0, rerender_detector_mm: float = 1.2,
-                 clock: Callable[[], float] = time.monotonic, poll_s: float = 0.005):
+                 clock: Callable[[], float] = time.monotonic, poll_s: float = 0.005,
+                 presenter: Callable | None = None):
         self.source, self.clock, self.poll_s = source, clock, poll_s
+        self.presenter = presenter          # (image, T_pre_source) -> engine.presentation.Presented
         self.roles = dict(markers)              # role -> device name
         self.T_C_Source, self.tool, self.still_s = T_C_Source, tool, still_s
-        self._T_P_Pre = T_P_Pre
+        # the registration's one owner (``registration_state``); ``T_P_Pre`` starts a private one
+        self.registration = registration or CurrentRegistration(T_P_Pre, "config", clock)
+        self._unsub_reg = self.registration.subscribe(self._on_registration)
         self.sdd_mm, self.iso_mm, self.rerender_mm = sdd_mm, source_to_isocenter_mm, rerender_detector_mm
         self.states = MarkerStates(self.roles.values(), stale_after_s, clock=clock)
         self._subs: list[Callable[[Event], None]] = []
@@ -89,11 +95,16 @@ class Engine:
     @classmethod
     def from_config(cls, cfg, source: TrackingSource, renderer: Renderer | None = None,
                     clock: Callable[[], float] = time.monotonic, **overrides) -> "Engine":
+        from engine.presentation import present
+
         m = cfg.markers
-        T_P_Pre = cfg.registration.T_P_Pre if cfg.registration.state == "known" else None
-        kw = dict(markers={"carm": m.carm, "patient": m.patient, "tool": m.tool},
+
+        def presenter(img, T):
+            return present(img, T, cfg.carm.K(img.shape[1]), cfg.display, cfg.carm.sdd_mm)
+
+        kw = dict(markers={"carm": m.carm, "patient": m.patient, "tool": m.tool}, presenter=presenter,
                   T_C_Source=cfg.carm.T_C_Source, tool=kin.Tool(cfg.tool.tip_mm, cfg.tool.n_tool),
-                  T_P_Pre=T_P_Pre, renderer=renderer, stale_after_s=cfg.tracking.stale_after_s,
+                  registration=CurrentRegistration.from_config(cfg, clock), renderer=renderer, stale_after_s=cfg.tracking.stale_after_s,
                   still_s=cfg.drr.still_s, sdd_mm=cfg.carm.sdd_mm,
                   source_to_isocenter_mm=cfg.carm.source_to_isocenter_mm,
                   rerender_detector_mm=cfg.carm.detector_mm / cfg.drr.preview_px, clock=clock)
@@ -111,14 +122,12 @@ class Engine:
                     self._subs.remove(callback)
         return unsubscribe
 
-    def set_registration(self, T_P_Pre: RigidTransform | None) -> None:
-        """Set (or clear, None) the CT-to-patient-marker registration."""
-        self._T_P_Pre = T_P_Pre
-        self._reset = True          # the engine thread starts the preview afresh
+    def set_registration(self, T_P_Pre: RigidTransform | None, method: str = "manual") -> None:
+        """Set (or clear, None) the CT-to-patient-marker registration (on its owner)."""
+        self.registration.set(T_P_Pre, method)
 
-    @property
-    def registration(self) -> RigidTransform | None:
-        return self._T_P_Pre
+    def _on_registration(self, info) -> None:
+        self._reset = True          # the engine thread starts the preview afresh
 
     def start(self) -> None:
         if self._thread is not None:
@@ -186,7 +195,7 @@ class Engine:
             self._last_states = states
             views = {r: MarkerView(r, s.marker, s.state, ro(s.T.matrix) if s.T else None, s.age_s, s.reason)
                      for r, s in st.items()}
-            self._publish(TrackingEvent(now, frozen_map(views), len(samples)))
+            self._publish(TrackingEvent(now, frozen_map(views), len(samples), self.source.clock_status()))
             self._publish(self._tool_event(now, st))
         self._preview(now, st, bool(samples))
         while self._results:
@@ -211,7 +220,7 @@ class Engine:
 
     def _tool_event(self, now, st) -> ToolPoseEvent:
         T_S_T, T_S_P, T_S_C = self._live(st, "tool"), self._live(st, "patient"), self._live(st, "carm")
-        reg = self._T_P_Pre
+        reg = self.registration.T_P_Pre
         T_pre_T = tip = axis = T_T_src = None
         if T_S_T is not None and T_S_P is not None and reg is not None:
             T_pre_T = kin.tool_in_ct(reg, T_S_P, T_S_T)
@@ -225,7 +234,7 @@ class Engine:
         if self._reset:
             self._reset, self._last_req, self._still_done, self._at_rest = False, None, False, False
             fresh = True
-        reg, T_S_C, T_S_P = self._T_P_Pre, self._live(st, "carm"), self._live(st, "patient")
+        reg, T_S_C, T_S_P = self.registration.T_P_Pre, self._live(st, "carm"), self._live(st, "patient")
         if "source" in self._errors:
             status = ("error", f"tracking source failed: {self._errors['source']}")
         elif reg is None:
@@ -303,8 +312,11 @@ class Engine:
             return
         img = np.array(r.image, copy=True)
         img.setflags(write=False)
+        p = self.presenter(img, q.T_pre_source) if self.presenter is not None else None
         self._publish(PreviewFrameEvent(q.request_id, q.t_request, now, q.t_tracking,
-                                        ro(q.T_pre_source.matrix), q.still, img, r.render_s))
+                                        ro(q.T_pre_source.matrix), q.still, img, r.render_s,
+                                        p.shown if p else None, p.labels if p else None,
+                                        p.frustum if p else None))
 
     def _set_status(self, now, status: str, reason: str) -> None:
         if self._status != (status, reason):

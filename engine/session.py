@@ -11,15 +11,17 @@ what was written stays; reopen the session once the disk is fixed.
 Journal records (one JSON object a line; ``seq``, ``t`` = session seconds, ``utc``):
 ``capture`` {shot, tag, exposure_s[, recovered]}, ``action`` {action, arg},
 ``assessment`` {side, max_safe_diameter_mm: {"60": d, "90": d}}, ``overlay`` {shot, points},
+``registration`` {method, T_P_Pre, details},
 ``resumed`` {software_version}, ``closed``. Session time runs on ``clock`` (monotonic) and
 continues after a resume from the last journaled time (the crash gap is not counted).
 
-Not thread-safe: one thread (the engine thread) calls a session. Patient identity goes to
+Not thread-safe: one thread (the procedure's) calls a session. Patient identity goes to
 ``patient.json`` only, never to the journal or the log.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -161,7 +163,8 @@ class Session(RecordedSession, NamedActions):
     def record_shot(self, image, K, T_P_source=None, tracker_poses: Optional[Mapping] = None, *,
                     flags: Optional[Mapping[str, bool]] = None, timestamps: Optional[Mapping] = None,
                     purpose: Optional[str] = None, view: Optional[str] = None,
-                    exposure_s: Optional[float] = None, overlay_uv=None) -> ShotRecord:
+                    exposure_s: Optional[float] = None, overlay_uv=None,
+                    source_meta: Optional[Mapping] = None) -> ShotRecord:
         """Store an exposure and hand it to the workflow (never refused by the workflow).
 
         ``image``: 2D array in the detector frame; ``K``: 3x3 intrinsics (px);
@@ -169,7 +172,9 @@ class Session(RecordedSession, NamedActions):
         ``tracker_poses``: marker name -> 4x4 or None; ``flags``: e.g. {"moved": bool,
         "stale": bool}; ``timestamps``: any named times; ``purpose``/``view``: override the
         workflow's tag; ``exposure_s``: measured exposure (default: config, an estimate);
-        ``overlay_uv``: (N, 2) trajectory polyline in image pixels (detector frame).
+        ``overlay_uv``: (N, 2) trajectory polyline in image pixels (detector frame);
+        ``source_meta``: facts from the X-ray source (JSON-able; a ``patient`` entry is
+        dropped: identity goes through :meth:`check_patient` only).
         Raises SessionWriteError when the disk write fails (capture then stops)."""
         if self.capture_stopped:
             raise SessionWriteError(self.folder, f"capture stopped: {self.capture_stopped}")
@@ -185,7 +190,8 @@ class Session(RecordedSession, NamedActions):
                 "tracker_poses": {str(k): matrix_json(v, (4, 4), f"tracker pose {k}")
                                   for k, v in (tracker_poses or {}).items()},
                 "timestamps": dict(timestamps or {}), "flags": {k: bool(v) for k, v in (flags or {}).items()},
-                "decision": None, "overlay_uv": polyline_json(overlay_uv)}
+                "decision": None, "overlay_uv": polyline_json(overlay_uv),
+                "source": {k: v for k, v in (source_meta or {}).items() if k != "patient"}}
         try:
             write_shot(self.shots_dir, sid, image, meta)
         except OSError as exc:
@@ -199,6 +205,37 @@ class Session(RecordedSession, NamedActions):
             rec = self.workflow.capture(sid, tag, exp)
             self._pinned = None
         return rec
+
+    def note_registration(self, T_P_Pre, method: str, details: Optional[Mapping] = None) -> None:
+        """Journal a registration made while running (``T_P_Pre`` 4x4 or None: unknown),
+        with its method and facts (FRE, similarity, the inputs' hashes)."""
+        rec = {"type": "registration", "method": str(method),
+               "T_P_Pre": matrix_json(T_P_Pre, (4, 4), "T_P_Pre"), "details": dict(details or {})}
+        self._write(rec)
+        self.registrations.append({k: rec[k] for k in ("method", "T_P_Pre", "details")})
+        self._log.info("registration set: method %s", method)
+
+    def check_patient(self, identity: Mapping) -> Optional[str]:
+        """Compare an input's patient identity with the session's (``patient.json``, written
+        from the first identity seen). Returns a warning — which never quotes the identity —
+        when name or ID differ (a wrong patient's image), else None."""
+        path = self.folder / PATIENT_FILE
+        ident = {k: str(v) for k, v in dict(identity).items()}
+        try:
+            known = json.loads(path.read_bytes()) if path.exists() else None
+        except (OSError, ValueError):
+            known = None
+        if not isinstance(known, dict):
+            try:
+                atomic_write(path, to_json(ident))
+            except OSError as exc:
+                return f"patient identity not kept ({exc.strerror or exc})"
+            return None
+        differ = [k for k in ("id", "name") if k in known and k in ident and known[k] != ident[k]]
+        if differ:
+            return (f"the image's patient {' and '.join(differ)} differ from this session's: "
+                    "is it this patient's image?")
+        return None
 
     def do(self, action: str, arg: Optional[str] = None) -> None:
         """Journal and apply a workflow action (see Workflow.do); WorkflowError if refused.

@@ -49,6 +49,7 @@ class RecordedSession:
         self.id = str(header.get("session_id", folder.name))
         self.problems: list[str] = []
         self.assessments: dict[str, dict[str, float]] = {}
+        self.registrations: list[dict] = []      # registrations made while running, in order
         self.shots_on_disk: list[str] = []
         self.missing_on_disk: list[str] = []
         self.closed_cleanly = False
@@ -99,6 +100,8 @@ class RecordedSession:
             self.workflow.do(rec["action"], rec.get("arg"))
         elif kind == "assessment":
             self.assessments[rec["side"]] = {str(k): float(v) for k, v in rec["max_safe_diameter_mm"].items()}
+        elif kind == "registration":
+            self.registrations.append({k: rec.get(k) for k in ("t", "utc", "method", "T_P_Pre", "details")})
         elif kind in ("overlay", "resumed", "closed"):
             self.closed_cleanly = kind == "closed"
         else:

@@ -1,9 +1,11 @@
 """Builds the running system from a config: CT, projector, tracking, engine thread, X-ray
-source, session and procedure — the same stack for the console, the autopilot and bench.
+source, session and procedure — the same stack for the console, the autopilot, ``record``
+and bench.
 
 Construct with :func:`build_stack` (loads the CT: seconds), then ``start()``; ``stop()``
 joins every thread. The projector is shared by the live preview and the simulated C-arm
 behind one lock (its layout cache is not thread-safe; a shot waits for a preview frame).
+The registration has one owner, ``registration`` (engine and procedure read it there).
 """
 
 from __future__ import annotations
@@ -12,32 +14,61 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 
 from engine.config import Config
 from engine.ct.source import LoadedCT, load_configured_ct
-from engine.geometry import scale_intrinsics
+from engine.geometry import RigidTransform, scale_intrinsics
+from engine.registration_state import CurrentRegistration
+
+if TYPE_CHECKING:
+    from engine.drr import Projector
+    from engine.procedure import Procedure
+    from engine.runtime import Engine
+    from engine.session import Session
+    from engine.sim_control import SimControl
+    from engine.tracking.source import TrackingSource
+    from engine.xray.source import XRaySource
 
 
 @dataclass
 class Stack:
+    """The running parts. ``sim`` (demo command API) is None unless the OR is simulated."""
+
     cfg: Config
     ct: Optional[LoadedCT]
-    projector: object
-    tracking: object
-    engine: object
-    xray: object
-    session: object
-    procedure: object
-    sim_or: object = None
+    projector: Optional["Projector"]
+    tracking: "TrackingSource"
+    engine: "Engine"
+    xray: "XRaySource"
+    session: "Session"
+    procedure: "Procedure"
+    registration: CurrentRegistration
+    sim: Optional["SimControl"] = None
     preview_K: np.ndarray = field(default_factory=lambda: np.eye(3))
     _started: bool = False
+    _detach: Callable[[], None] = lambda: None
+
+    @property
+    def sim_or(self):
+        """The simulated OR itself (test rig and autopilot only; the console uses ``sim``)."""
+        return self.tracking if self.sim is not None else None
 
     def start(self) -> None:
+        """Start the engine and the procedure; if the X-ray source cannot start (a missing
+        folder, a device that does not open), everything started is stopped again and the
+        session closed before the error is raised."""
+        self._detach = self.procedure.attach(self.engine)
         self.engine.start()
-        self.procedure.start()
+        try:
+            self.procedure.start()
+        except Exception:
+            self.engine.stop()
+            self._detach()
+            self.session.close()
+            raise
         self._started = True
 
     def stop(self) -> None:
@@ -45,6 +76,7 @@ class Stack:
             return
         self.procedure.stop()
         self.engine.stop()
+        self._detach()
         self.session.close()
         if self.projector is not None:
             self.projector.close()
@@ -53,7 +85,8 @@ class Stack:
 
 def make_preview_renderer(projector, cfg: Config, lock: threading.Lock) -> Callable:
     """``render(T_pre_source, still) -> uint8 image``: full quality at rest, coarse (smaller,
-    longer step) while the C-arm moves; displayed as the C-arm monitor would (polarity)."""
+    longer step) while the C-arm moves; displayed as the C-arm monitor would (polarity),
+    in the detector frame (the display transform is applied with the frame's labels)."""
     from engine.drr import DisplaySettings, View, to_display
 
     d = cfg.drr
@@ -74,6 +107,28 @@ def make_preview_renderer(projector, cfg: Config, lock: threading.Lock) -> Calla
     return render
 
 
+def initial_registration(cfg: Config, session, clock) -> CurrentRegistration:
+    """The config's registration, or for a resumed session the last one it recorded."""
+    reg = CurrentRegistration.from_config(cfg, clock)
+    last = session.registrations[-1] if getattr(session, "registrations", None) else None
+    if last is not None:
+        T = last.get("T_P_Pre")
+        return CurrentRegistration(RigidTransform(np.asarray(T, float)) if T is not None else None,
+                                   f"{last.get('method', 'session')} (resumed)", clock)
+    return reg
+
+
+def _shared_clock_offset(cfg: Config, tracking):
+    """The tracking client's estimate of the sender's clock, for IGTL IMAGE from the same
+    host (one PLUS server, one clock); None otherwise."""
+    from engine.tracking.igtl_client import IgtlClient
+
+    if cfg.xray.source != "igtl" or not isinstance(tracking, IgtlClient):
+        return None
+    host = cfg.xray.igtl.server.removeprefix("igtl://").rpartition(":")[0].strip("[]")
+    return tracking.clock_offset if host == tracking.host else None
+
+
 def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
                 clock: Callable[[], float] = time.monotonic, resume: bool = False,
                 ct: Optional[LoadedCT] = None) -> Stack:
@@ -82,22 +137,30 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     drives every part, the session's timers included (the autopilot passes a simulated one)."""
     from engine.drr import Projector
     from engine.procedure import Procedure
+    from engine.procedure_live import midline_x
     from engine.runtime import Engine
     from engine.session import Session, new_session_folder
+    from engine.sim_control import SimControl
     from engine.tracking import open_source
     from engine.xray import open_xray_source
     from engine.xray.sim_carm import make_drr_renderer
 
     ct = ct or load_configured_ct(cfg)
     vol = ct.volume
+    folder = Path(session_folder) if session_folder else new_session_folder(cfg)
+    if resume:
+        session = Session.open(folder, cfg, clock=clock)
+    else:
+        session = Session.create(folder, cfg, ct_sha256=vol.content_hash(), clock=clock,
+                                 patient=vol.meta.get("patient"))
     projector = Projector(vol, backend=cfg.drr.backend, threads=cfg.threads.numba, mode=cfg.drr.mode,
                           step_mm=cfg.drr.step_mm, kvp=cfg.drr.kvp)
     lock = threading.Lock()
     tracking = open_source(None, cfg, clock=clock, ct_center_pre=vol.center_lps())
-    sim_or = tracking if cfg.tracking.source == "sim" else None
-    known = cfg.registration.state == "known"
-    renderer = make_preview_renderer(projector, cfg, lock) if known else None
-    engine = Engine.from_config(cfg, tracking, renderer=renderer, clock=clock)
+    sim = SimControl(tracking, ct.plans) if cfg.tracking.source == "sim" else None
+    registration = initial_registration(cfg, session, clock)
+    engine = Engine.from_config(cfg, tracking, renderer=make_preview_renderer(projector, cfg, lock),
+                                clock=clock, registration=registration)
     shot_render = None
     if cfg.xray.source == "sim":
         base = make_drr_renderer(projector, cfg.xray.photons_per_pixel)
@@ -105,13 +168,9 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
         def shot_render(T, K, w, h, rng):
             with lock:
                 return base(T, K, w, h, rng)
-    xray = open_xray_source(cfg, clock=clock, sim_or=sim_or, render=shot_render)
-    folder = Path(session_folder) if session_folder else new_session_folder(cfg)
-    if resume:
-        session = Session.open(folder, cfg, clock=clock)
-    else:
-        session = Session.create(folder, cfg, ct_sha256=vol.content_hash(), clock=clock)
-    procedure = Procedure(cfg, session, xray, engine.states,
-                          T_P_Pre=cfg.registration.T_P_Pre if known else None, clock=clock)
-    return Stack(cfg, ct, projector, tracking, engine, xray, session, procedure, sim_or,
+    xray = open_xray_source(cfg, clock=clock, sim_or=tracking if sim is not None else None, render=shot_render,
+                            clock_offset=_shared_clock_offset(cfg, tracking))
+    procedure = Procedure(cfg, session, xray, engine.states, registration=registration,
+                          midline=midline_x(ct), clock=clock)
+    return Stack(cfg, ct, projector, tracking, engine, xray, session, procedure, registration, sim,
                  cfg.carm.K(cfg.drr.preview_px))

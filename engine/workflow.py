@@ -15,7 +15,7 @@ asks first with :meth:`Workflow.allowed_actions` (action -> ``Allowed(ok, reason
 enables its buttons from that. Every transition is a :class:`WorkflowEvent` delivered to
 subscribers synchronously. Counts and timers: :mod:`engine.workflow_counts`.
 
-Not thread-safe: call from one thread (the engine thread). ``clock()`` returns seconds
+Not thread-safe: call from one thread (the procedure thread). ``clock()`` returns seconds
 (monotonic); tests inject a fake one.
 """
 

@@ -2,7 +2,7 @@
 
 Plain data shared by :mod:`engine.workflow` (the state machine), :mod:`engine.workflow_counts`
 (counts and timers), the session journal and the report. Times are seconds on the workflow's
-clock (monotonic, session-relative). Not thread-safe: owned by the engine thread.
+clock (monotonic, session-relative). Not thread-safe: owned by the procedure thread.
 """
 
 from __future__ import annotations

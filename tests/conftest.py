@@ -1,6 +1,7 @@
 """Shared fixtures: a steppable clock, the demo config; every test must leave no Python
 thread of its own running."""
 
+import sys
 import threading
 import time
 from pathlib import Path
@@ -8,6 +9,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(Path(__file__).parent) not in sys.path:      # tests/peers: devices that behave like real ones
+    sys.path.insert(0, str(Path(__file__).parent))
 
 
 class FakeClock:

@@ -13,7 +13,6 @@ from PySide6.QtCore import QRectF
 from PySide6.QtWidgets import QLabel, QSizePolicy, QVBoxLayout, QWidget
 
 from console.panels.banner import Banner
-from engine.augmentation import TrajectoryOverlay
 
 TRAJ_COLOR = (0, 230, 255)
 TIP_COLOR = (255, 220, 0)
@@ -112,8 +111,9 @@ class ImagePanel(QWidget):
     def set_banner(self, text: str | None, level: str = "error"):
         self.banner.say(text, level)
 
-    def set_overlay(self, ov: TrajectoryOverlay | None, tick_px: float = 6.0):
-        """Draw (or hide) the live trajectory; cheap enough for tracker rate (no image redraw)."""
+    def set_overlay(self, ov, tick_px: float = 6.0):
+        """Draw (or hide, None) the live trajectory: an ``engine.augmentation.TrajectoryOverlay``
+        in pixels of the shown image, computed by the engine; cheap enough for tracker rate."""
         show = bool(ov is not None and ov.visible)
         for it in (self.axis_item, self.ticks_item, self.tip_item, *self.screw_items.values(),
                    *self.screw_texts.values()):

@@ -1,5 +1,7 @@
 """VTK actors for the 3D view, all in the CT frame (LPS mm): X-ray frusta with their image
 textured on the detector plane, the cannula with its extended trajectory, marker axes.
+Every point comes from the engine (``engine.presentation.Frustum``, the tool event): this
+module only builds VTK objects from them.
 
 Texture trap: VTK image rows start at the bottom, numpy rows at the top; the image is
 flipped once here and the texture coordinates say which corner is pixel (−0.5, −0.5).
@@ -15,16 +17,6 @@ from vtkmodules.vtkFiltersSources import vtkLineSource, vtkSphereSource
 from vtkmodules.vtkFiltersCore import vtkTubeFilter
 from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper, vtkTexture
 
-from engine.geometry import RigidTransform
-
-
-def detector_corners(T_pre_source: RigidTransform, K, width: int, height: int, depth_mm: float) -> np.ndarray:
-    """The image's outer pixel edges at ``depth_mm`` from the source, CT frame, in the order
-    top-left, top-right, bottom-right, bottom-left (as the image is displayed)."""
-    uv = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]])
-    rays = np.column_stack([uv, np.ones(4)]) @ np.linalg.inv(np.asarray(K, float)).T
-    pts_src = rays * (depth_mm / rays[:, 2:3])
-    return T_pre_source @ pts_src
 
 
 def _lines_polydata(points: np.ndarray, segments) -> vtkPolyData:
@@ -54,21 +46,19 @@ def _actor(poly, color, width=2.0, opacity=1.0) -> vtkActor:
     return a
 
 
-def frustum_lines(T_pre_source, K, width, height, depth_mm, color=(0.3, 0.8, 1.0)) -> vtkActor:
+def frustum_lines(frustum, color=(0.3, 0.8, 1.0)) -> vtkActor:
     """Edges from the source to the detector corners and around the detector."""
-    c = detector_corners(T_pre_source, K, width, height, depth_mm)
-    pts = np.vstack([T_pre_source.t, c])
+    pts = np.vstack([frustum.source, frustum.corners])
     seg = [(0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (2, 3), (3, 4), (4, 1)]
     return _actor(_lines_polydata(pts, seg), color, 2.0)
 
 
-def textured_detector(T_pre_source, K, image_u8: np.ndarray, depth_mm: float) -> vtkActor:
-    """A quad on the detector plane carrying the (H, W) uint8 image, pixel (0, 0) at the
-    top-left corner as seen from the source."""
+def textured_detector(frustum, image_u8: np.ndarray) -> vtkActor:
+    """A quad on the detector plane carrying the (H, W) uint8 detector-frame image, pixel
+    (0, 0) at the top-left corner as seen from the source."""
     h, w = image_u8.shape[:2]
-    c = detector_corners(T_pre_source, K, w, h, depth_mm)
     pts = vtkPoints()
-    for p in c:
+    for p in frustum.corners:
         pts.InsertNextPoint(*map(float, p))
     quad = vtkCellArray()
     quad.InsertNextCell(4)
@@ -120,10 +110,11 @@ def cannula_actors(tip_pre, axis_pre, body_mm=150.0, ahead_mm=120.0):
             _actor(sph.GetOutput(), (1.0, 0.86, 0.0)))
 
 
-def axes_actor(T: RigidTransform, length=40.0) -> vtkActor:
-    """RGB lines for a frame's x, y, z axes (a tracked marker)."""
-    o = T.t
-    pts = np.vstack([o, o + length * T.R[:, 0], o, o + length * T.R[:, 1], o, o + length * T.R[:, 2]])
+def axes_actor(T, length=40.0) -> vtkActor:
+    """RGB lines for a frame's x, y, z axes (a tracked marker); ``T`` a 4x4 in the CT frame."""
+    T = np.asarray(T, float)
+    o, R = T[:3, 3], T[:3, :3]
+    pts = np.vstack([o, o + length * R[:, 0], o, o + length * R[:, 1], o, o + length * R[:, 2]])
     poly = _lines_polydata(pts, [(0, 1), (2, 3), (4, 5)])
     cols = numpy_to_vtk(np.array([[255, 60, 60], [60, 255, 60], [80, 140, 255]], np.uint8), deep=True)
     cols.SetName("colors")

@@ -73,6 +73,12 @@ class View3D(QWidget):
         self._radius = 0.5 * float(np.linalg.norm([b[1] - b[0], b[3] - b[2], b[5] - b[4]]))
         self.set_preset("Surgeon")
 
+    def set_bone_visible(self, visible: bool):
+        """Hide the CT until it is registered to the patient (DESIGN.md: no CT in 3D before)."""
+        if self.bone_actor is not None and bool(self.bone_actor.GetVisibility()) != bool(visible):
+            self.bone_actor.SetVisibility(bool(visible))
+            self.request_render()
+
     # -- scene items (CT frame, LPS mm) ------------------------------------------------
     def _replace(self, key, actors):
         for a in self._items.pop(key, ()):
@@ -82,22 +88,19 @@ class View3D(QWidget):
                 self.renderer.AddActor(a)
             self._items[key] = list(actors)
 
-    def set_shot(self, key: str, T_pre_source, K, image_u8, depth_mm: float):
+    def set_shot(self, key: str, frustum, image_u8):
         """Show (or replace) an accepted shot's frustum with its image on the detector plane."""
         from console.panels.scene3d import frustum_lines, textured_detector
 
-        h, w = image_u8.shape[:2]
-        self._replace(f"shot:{key}", [frustum_lines(T_pre_source, K, w, h, depth_mm, (0.3, 0.8, 1.0)),
-                                      textured_detector(T_pre_source, K, image_u8, depth_mm)])
+        self._replace(f"shot:{key}", [frustum_lines(frustum, (0.3, 0.8, 1.0)), textured_detector(frustum, image_u8)])
 
     def clear_shot(self, key: str):
         self._replace(f"shot:{key}", None)
 
-    def set_live_frustum(self, T_pre_source, K, width, height, depth_mm):
+    def set_live_frustum(self, frustum):
         from console.panels.scene3d import frustum_lines
 
-        self._replace("live", None if T_pre_source is None else
-                      [frustum_lines(T_pre_source, K, width, height, depth_mm, (1.0, 0.75, 0.2))])
+        self._replace("live", None if frustum is None else [frustum_lines(frustum, (1.0, 0.75, 0.2))])
 
     def set_cannula(self, tip_pre, axis_pre):
         from console.panels.scene3d import cannula_actors

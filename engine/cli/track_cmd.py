@@ -4,7 +4,8 @@ Connects to ``sim``, ``igtl://HOST:PORT`` or ``replay:FILE`` (default: the confi
 ``tracking.source``), listens for N seconds of real time and prints, per marker (device
 name): update rate, valid / not-visible / rejected counts, stale periods (no update for
 ``tracking.stale_after_s``), lost periods (reported not visible) and the p95 latency where
-the source gives timestamps. ``--json`` prints one object (schema ``track/1``,
+the source gives timestamps, and how the tracker's own clock maps onto ours (offset, jitter:
+DESIGN.md "Time"), and the device names it ignored. ``--json`` prints one object (schema ``track/1``,
 ``resources/schemas/track.schema.json``). ``--record FILE`` also writes what arrived as a
 recording that ``replay:FILE`` plays back. Exit 0 once the time is up, whatever arrived.
 """
@@ -29,12 +30,30 @@ def add_arguments(p):
     p.add_argument("--json", action="store_true", help="print the report as JSON (schema track/1)")
 
 
-def _p95_ms(values: list[float]) -> float | None:
-    if not values:
-        return None
-    import numpy as np
+def marker_report(stats, states, elapsed: float) -> dict:
+    """track/1's ``markers`` part: per device name, from a source's counters and the watchdog."""
+    snap = states.snapshot()
+    out = {}
+    for name in sorted(set(snap) | set(stats.markers)):
+        c = stats.markers.get(name)
+        st = snap.get(name)
+        received = c.received if c else 0
+        lat = states.latency_p95_s(name)
+        out[name] = {
+            "rate_hz": round(received / elapsed, 3) if elapsed > 0 else 0.0,
+            "received": received, "invalid": c.invalid if c else 0, "rejected": c.rejected if c else 0,
+            "stale_periods": st.stale_periods if st else 0, "lost_periods": st.lost_periods if st else 0,
+            "latency_ms_p95": None if lat is None else round(lat * 1000.0, 3),
+            "state": st.state if st else "lost",
+        }
+    return out
 
-    return round(float(np.percentile(values, 95)) * 1000.0, 3)
+
+def source_report(source) -> dict:
+    """The source's own health besides the markers: its clock mapping, ignored devices."""
+    clock = source.clock_status()
+    return {"clock": clock.as_dict() if clock is not None else {"timestamps": "console"},
+            "unknown_devices": list(source.unknown_devices)}
 
 
 def collect(source, seconds: float, stale_after_s: float, expected=(), clock=time.monotonic,
@@ -44,38 +63,20 @@ def collect(source, seconds: float, stale_after_s: float, expected=(), clock=tim
     from engine.tracking.state import MarkerStates
 
     states = MarkerStates(expected, stale_after_s, clock=clock)
-    latencies: dict[str, list[float]] = {}
     t0 = clock()
     source.start()
     try:
         while clock() - t0 < seconds:
-            samples = source.poll()
-            states.update(samples)
-            for s in samples:
-                if s.valid and s.latency_s is not None:
-                    latencies.setdefault(s.marker, []).append(s.latency_s)
-            states.snapshot()          # lets the watchdog notice stale periods as they happen
+            states.update(source.poll())
             sleep(POLL_S)
         elapsed = clock() - t0
         states.update(source.poll())
     finally:
         source.stop()
     stats = source.stats()
-    snap = states.snapshot()
-    markers = {}
-    for name in sorted(set(snap) | set(stats.markers)):
-        c = stats.markers.get(name)
-        st = snap.get(name)
-        received = c.received if c else 0
-        markers[name] = {
-            "rate_hz": round(received / elapsed, 3) if elapsed > 0 else 0.0,
-            "received": received, "invalid": c.invalid if c else 0, "rejected": c.rejected if c else 0,
-            "stale_periods": st.stale_periods if st else 0, "lost_periods": st.lost_periods if st else 0,
-            "latency_ms_p95": _p95_ms(latencies.get(name, [])),
-            "state": st.state if st else "lost",
-        }
-    return {"seconds": round(elapsed, 3), "markers": markers, "rejected": stats.rejected,
-            "overflows": stats.overflows, "counters": dict(stats.extra)}
+    return {"seconds": round(elapsed, 3), "markers": marker_report(stats, states, elapsed),
+            "rejected": stats.rejected, "overflows": stats.overflows, "counters": dict(stats.extra),
+            **source_report(source)}
 
 
 def run(args) -> int:
@@ -106,6 +107,14 @@ def run(args) -> int:
         return rc
     print(f"source {spec}: {out['seconds']:.1f} s, {out['rejected']} unattributed rejected messages, "
           f"{out['overflows']} queue overflows")
+    c = out["clock"]
+    if c.get("timestamps") == "sender":
+        print(f"tracker clock: ours = its + {c['offset_s']:.6f} s (running minimum of receive - send), "
+              f"jitter p95 {c['jitter_ms']:.1f} ms, {c['clock_steps']} clock steps")
+    elif c.get("timestamps") == "receive":
+        print("tracker clock: it sends no timestamps; arrival times used")
+    if out["unknown_devices"]:
+        print("ignored devices (not configured markers): " + ", ".join(out["unknown_devices"]))
     print(f"{'marker':<24}{'state':>7}{'rate Hz':>9}{'valid':>8}{'invis':>7}{'reject':>8}"
           f"{'stale':>7}{'lost':>6}{'p95 ms':>9}")
     for name, r in out["markers"].items():

@@ -45,7 +45,9 @@ def open_source(spec: str | None, cfg: Config, clock: Callable[[], float] = time
         from engine.tracking.igtl_client import IgtlClient
 
         host, port = parse_igtl(spec)
-        return IgtlClient(host, port, cfg.tracking.igtl, rigid_tol=cfg.tracking.rigid_tol)
+        m = cfg.markers
+        return IgtlClient(host, port, cfg.tracking.igtl, rigid_tol=cfg.tracking.rigid_tol,
+                          devices=(m.carm, m.patient, m.tool, m.calibration), clock=clock)
     if spec.startswith("replay:"):
         from engine.tracking.recording import ReplayError, ReplaySource
 

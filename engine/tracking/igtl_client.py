@@ -1,118 +1,89 @@
-"""OpenIGTLink tracking client: TRANSFORM messages from a tracker (PLUS, Slicer), our own reader.
+"""OpenIGTLink tracking client: TRANSFORM and TDATA from a tracker (PLUS, Slicer), on our clock.
 
-We connect out to ``HOST:PORT`` (nothing listens) and own the socket: every read is
-bounded, a message's body may not exceed ``max_body_bytes`` (``max_transform_body_bytes``
-for TRANSFORM), the body's CRC-64 (ECMA-182, polynomial 0x42F0E1EBA9EA3693, as in
-OpenIGTLink's ``igtl_util.c``; pyigtl's crcmod function) is checked, header versions 1
-and 2 (with the extended header and metadata) are read, and every message is kept, in
-order, in a bounded queue (when full the oldest is dropped and counted as an overflow).
-pyigtl is used only for packing in tests; its own client keeps only the latest message
-per device and trusts the declared body size.
+We connect out to ``HOST:PORT`` (nothing listens); the bytes are read and checked by
+``engine.igtl_wire`` (bounded reads, body limits — ``max_transform_body_bytes`` for
+TRANSFORM and TDATA —, CRC-64, header versions 1 and 2). This module keeps the tracking
+logic: which devices are ours, what a message means, and the clock.
 
-Bad input is counted and the client keeps running:
-- an implausible header (version, non-ASCII names, oversize body) or garbage bytes:
-  OpenIGTLink has no sync marker to find the next message by, so we **close and
-  reconnect** (the server resumes streaming on a new connection);
-- a truncated message (the peer closed or stalled ``read_timeout_s`` mid-message): reconnect;
-- a bad CRC, a wrong TRANSFORM size, NaN or a non-rigid matrix: that message is dropped
-  and counted as rejected for its device; the stream goes on.
+- **Messages**: TRANSFORM (one device) and TDATA (PLUS's tracking data: several tools in
+  one message, each element named). Other types (STATUS, STRING, IMAGE, ...) are counted
+  as ``ignored``. A TRANSFORM whose v2 metadata says ``TransformStatus`` is not OK (PLUS:
+  tool out of view) becomes a not-visible sample.
+- **Devices**: with ``devices`` given (the configured markers), any other name is
+  ignored, logged once, and listed in :attr:`unknown_devices`; PLUS streams
+  every transform it knows (``ReferenceToTracker``, ``StylusTipToStylus``, ...).
+- **One clock** (DESIGN.md "Time"): a sample's ``t`` is on ``clock`` (the console's
+  monotonic clock). The header timestamps (the sender's clock, perhaps hours off) are
+  mapped through a measured offset (:class:`engine.clock_sync.ClockOffset`, the running
+  minimum of receive minus send), so the samples keep the tracker's acquisition spacing;
+  a sender that sends no timestamps gets the arrival time. ``latency_s`` is the delay
+  above the fastest message seen. :meth:`clock_status` says which, with offset and jitter.
+- **Bad input** is counted and the client keeps running: an untrustworthy stream (garbage,
+  oversize, truncation) is closed and reconnected; a bad CRC, a malformed content, NaN or a
+  non-rigid matrix drops that message (counted for its device when known).
 
 Reconnects back off exponentially (``reconnect_min_s`` doubling to ``reconnect_max_s``),
-reset once a connection delivers a valid pose. Device names are the markers
-(``cfg.markers.*``). A TRANSFORM whose v2 metadata says ``TransformStatus`` is not OK
-(PLUS: tool out of view) becomes a not-visible sample. ``t`` is the header timestamp
-(sender's clock, Unix seconds) when present, else the arrival time; ``latency_s`` is
-arrival minus header time. Staleness is the watchdog's job (``state.MarkerStates``).
-``poll``/``start``/``stop`` from the owner thread; the reader runs on "igtl-client".
+reset once a connection delivers a valid pose. Staleness is the watchdog's job
+(``state.MarkerStates``). ``poll``/``start``/``stop`` from the owner thread; the reader
+runs on "igtl-client".
 """
 
 from __future__ import annotations
 
 import logging
 import socket
-import struct
 import threading
 import time
 from collections import deque
-from typing import Callable
+from typing import Callable, Iterable
 
-from pyigtl.messages import CRC64
-
+from engine.clock_sync import ClockOffset, ClockSyncStatus
 from engine.config import IgtlTracking
+from engine.igtl_wire import (WireError, client_loop, decode_tdata, decode_transform, read_message,
+                              split_body)
 from engine.tracking.source import PoseSample, TrackingSource
 
 log = logging.getLogger(__name__)
 
-HEADER = struct.Struct(">H12s20sIIQQ")      # 58 bytes
-EXT_HEADER = struct.Struct(">HHII")         # v2 extended header, 12 bytes
-TRANSFORM = struct.Struct(">12f")           # R11 R21 R31 R12 R22 R32 R13 R23 R33 TX TY TZ
-
-
-class _Resync(Exception):
-    """The stream cannot be trusted past this point: close and reconnect."""
-
-    def __init__(self, reason: str, got_pose: bool):
-        super().__init__(reason)
-        self.reason, self.got_pose = reason, got_pose
-
-
-def _name(raw: bytes) -> str | None:
-    s = raw.rstrip(b"\0")
-    if b"\0" in s or any(c < 0x20 or c > 0x7E for c in s):
-        return None
-    return s.decode("ascii")
-
-
-def parse_metadata(blob: bytes) -> dict[str, str]:
-    """v2 metadata: count, then (key size, encoding, value size) entries, then keys and values."""
-    if len(blob) < 2:
-        raise ValueError("metadata header too short")
-    (n,) = struct.unpack_from(">H", blob, 0)
-    off, entries = 2, []
-    for _ in range(n):
-        entries.append(struct.unpack_from(">HHI", blob, off))
-        off += 8
-    out = {}
-    for ksize, _enc, vsize in entries:
-        if off + ksize + vsize > len(blob):
-            raise ValueError("metadata overruns the body")
-        key = blob[off:off + ksize].decode("utf-8", "replace")
-        out[key] = blob[off + ksize:off + ksize + vsize].decode("utf-8", "replace")
-        off += ksize + vsize
-    return out
+TRACKING_TYPES = ("TRANSFORM", "TDATA")
 
 
 class IgtlClient(TrackingSource):
-    """Streams TRANSFORMs from an OpenIGTLink server into :class:`PoseSample`s."""
+    """Streams TRANSFORM / TDATA messages from an OpenIGTLink server into :class:`PoseSample`s.
+
+    ``devices``: the device names to keep (None: all). ``clock``: the clock samples are put
+    on (default ``time.monotonic``). ``clock_offset``: share an estimator with another
+    connection to the same sender (IGTL IMAGE from the same PLUS server).
+    """
 
     def __init__(self, host: str, port: int, settings: IgtlTracking | None = None,
-                 rigid_tol: float = 1e-3, wall_clock: Callable[[], float] = time.time):
+                 rigid_tol: float = 1e-3, devices: Iterable[str] | None = None,
+                 clock: Callable[[], float] = time.monotonic, clock_offset: ClockOffset | None = None):
         super().__init__(rigid_tol, name=f"igtl://{host}:{port}")
         self.host, self.port = host, int(port)
         self.settings = settings or IgtlTracking()
-        self.wall_clock = wall_clock
+        self.devices = None if devices is None else frozenset(devices)
+        self.clock = clock
+        self.clock_offset = clock_offset or ClockOffset()
+        self._unknown: set[str] = set()
         self._queue: deque[PoseSample] = deque()
         self._qlock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._sock: socket.socket | None = None
+        self.connected = False
 
     # -- TrackingSource ---------------------------------------------------------------
     def start(self) -> None:
         if self._thread is not None:
             return
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="igtl-client", daemon=True)
+        self._thread = threading.Thread(target=client_loop, name="igtl-client", daemon=True,
+                                        args=(self.host, self.port, self.settings, self._stop,
+                                              self._session, self.name, self._on_event))
         self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        sock = self._sock
-        if sock is not None:
-            try:
-                sock.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
@@ -123,127 +94,84 @@ class IgtlClient(TrackingSource):
             self._queue.clear()
         return out
 
-    @property
-    def connected(self) -> bool:
-        return self._sock is not None
+    def clock_status(self) -> ClockSyncStatus:
+        return self.clock_offset.status()
 
     # -- reader thread ------------------------------------------------------------------
-    def _run(self) -> None:
-        st = self.settings
-        delay = st.reconnect_min_s
-        while not self._stop.is_set():
-            try:
-                sock = socket.create_connection((self.host, self.port), timeout=st.connect_timeout_s)
-            except OSError as exc:
-                log.debug("%s: connect failed (%s); retry in %.2f s", self.name, exc, delay)
-                self._set_extra("connect_failures", 1, add=True)
-                self._stop.wait(delay)
-                delay = min(delay * 2, st.reconnect_max_s)
-                continue
-            self._set_extra("connects", 1, add=True)
-            sock.settimeout(0.1)
-            self._sock = sock
-            self._set_extra("connected", 1)
-            got_pose = False
-            try:
-                got_pose = self._read_stream(sock)
-            except _Resync as exc:
-                got_pose = exc.got_pose
-                self._reject(exc.reason)
-            finally:
-                self._sock = None
-                self._set_extra("connected", 0)
-                sock.close()
-            if self._stop.is_set():
-                break
-            delay = st.reconnect_min_s if got_pose else min(delay * 2, st.reconnect_max_s)
-            log.info("%s: connection closed; reconnecting in %.2f s", self.name, delay)
-            self._stop.wait(delay)
+    def _on_event(self, what: str) -> None:
+        self.connected = what == "connected"
+        self._set_extra("connected", int(self.connected))
+        if what in ("connected", "connect_failure"):
+            self._set_extra("connects" if what == "connected" else "connect_failures", 1, add=True)
 
-    def _read_stream(self, sock: socket.socket) -> bool:
-        """Read messages until the peer closes or we stop; True if a valid pose arrived."""
+    def _limit(self, mtype: str) -> int:
+        s = self.settings
+        return s.max_transform_body_bytes if mtype in TRACKING_TYPES else s.max_body_bytes
+
+    def _session(self, sock: socket.socket) -> bool:
+        """Read messages until the peer closes, the stream breaks or we stop; True if a
+        valid pose arrived (the reconnect back-off resets)."""
         got = False
         while not self._stop.is_set():
-            head = self._recv_exact(sock, HEADER.size, idle_ok=True, got=got)
-            if head is None:
-                return got
-            version, mtype, dev, sec, frac, size, crc = HEADER.unpack(head)
-            mtype_s, device = _name(mtype), _name(dev)
-            if version not in (1, 2) or mtype_s is None or device is None or not mtype_s:
-                raise _Resync("bad header (garbage bytes?)", got)
-            limit = (self.settings.max_transform_body_bytes if mtype_s == "TRANSFORM"
-                     else self.settings.max_body_bytes)
-            if size > limit:
-                raise _Resync(f"body of {size} bytes over the {limit}-byte limit for {mtype_s}", got)
-            body = self._recv_exact(sock, size, idle_ok=False, got=got)
-            if body is None:
-                return got
-            if CRC64(body) != crc:
-                self._reject("bad CRC", device)
+            try:
+                msg = read_message(sock, self._stop, self._limit, self.settings.read_timeout_s)
+            except WireError as exc:
+                if exc.resync:
+                    self._reject(exc.reason)
+                    return got
+                self._reject(exc.reason, self._known(exc.device))
                 continue
-            if mtype_s != "TRANSFORM":
+            if msg is None:
+                return got
+            head, body = msg
+            if head.type not in TRACKING_TYPES:
                 self._set_extra("ignored", 1, add=True)
                 continue
-            got = self._on_transform(version, device, sec, frac, body) or got
+            t, latency = self.clock_offset.map(head.timestamp, self.clock())
+            got = self._on_message(head, body, t, latency) or got
         return got
 
-    def _recv_exact(self, sock, n: int, idle_ok: bool, got: bool) -> bytes | None:
-        """Exactly n bytes; None on stop or a clean close between messages. Waiting for a
-        header is unbounded (an idle stream is the watchdog's business); once a message
-        has begun, ``read_timeout_s`` without progress or a close mid-message is truncation."""
-        buf = bytearray()
-        last = time.monotonic()
-        while len(buf) < n:
-            if self._stop.is_set():
-                return None
-            try:
-                chunk = sock.recv(min(n - len(buf), 1 << 20))
-            except socket.timeout:
-                if (buf or not idle_ok) and time.monotonic() - last > self.settings.read_timeout_s:
-                    raise _Resync("truncated message (stalled)", got) from None
-                continue
-            except OSError:
-                return None
-            if not chunk:
-                if buf or not idle_ok:
-                    raise _Resync("truncated message (connection closed)", got)
-                return None
-            buf += chunk
-            last = time.monotonic()
-        return bytes(buf)
+    def _known(self, device: str | None) -> str | None:
+        """``device`` if it is one of ours (None for unknown ones: counted, not tracked)."""
+        if device is None or self.devices is None or device in self.devices:
+            return device
+        with self._qlock:
+            new = device not in self._unknown
+            self._unknown.add(device)
+        if new:
+            log.info("%s: ignoring device %r (not a configured marker)", self.name, device)
+        return None
 
-    def _on_transform(self, version: int, device: str, sec: int, frac: int, body: bytes) -> bool:
-        now = self.wall_clock()
-        has_ts = sec != 0 or frac != 0
-        ts = sec + frac / 4294967296.0 if has_ts else now
-        latency = now - ts if has_ts else None
-        meta: dict[str, str] = {}
+    @property
+    def unknown_devices(self) -> tuple[str, ...]:
+        """Device names that arrived but are not ours (each logged once)."""
+        with self._qlock:
+            return tuple(sorted(self._unknown))
+
+    def _on_message(self, head, body: bytes, t: float, latency: float | None) -> bool:
         try:
-            content = body
-            if version >= 2:
-                ext, mh, mb, _ = EXT_HEADER.unpack_from(body, 0)
-                if ext < EXT_HEADER.size or ext + mh + mb > len(body):
-                    raise ValueError("extended header sizes do not fit the body")
-                content = body[ext:len(body) - mh - mb]
-                if mh + mb:
-                    meta = parse_metadata(body[len(body) - mh - mb:])
-            if len(content) != TRANSFORM.size:
-                raise ValueError(f"TRANSFORM content of {len(content)} bytes, not {TRANSFORM.size}")
-            v = TRANSFORM.unpack(content)
-        except (struct.error, ValueError) as exc:
-            self._reject(f"malformed TRANSFORM ({exc})", device)
+            content, meta = split_body(head, body)
+            if head.type == "TDATA":
+                tools = [(name, m) for name, _kind, m in decode_tdata(content)]
+            else:
+                tools = [(head.device, decode_transform(content))]
+        except ValueError as exc:
+            self._reject(f"malformed {head.type} ({exc})", self._known(head.device) if head.type ==
+                         "TRANSFORM" else None)
             return False
         status = meta.get("TransformStatus", "OK").upper()
-        if status != "OK":
-            self._push(self._not_visible(device, ts, f"tracker reports {status}", latency))
-            return False
-        m = [[v[0], v[3], v[6], v[9]], [v[1], v[4], v[7], v[10]], [v[2], v[5], v[8], v[11]],
-             [0.0, 0.0, 0.0, 1.0]]
-        s = self._accept(device, m, ts, latency)
-        if s is None:
-            return False
-        self._push(s)
-        return True
+        got = False
+        for name, m in tools:
+            if self._known(name) is None:
+                continue
+            if head.type == "TRANSFORM" and status != "OK":
+                self._push(self._not_visible(name, t, f"tracker reports {status}", latency))
+                continue
+            s = self._accept(name, m, t, latency)
+            if s is not None:
+                self._push(s)
+                got = True
+        return got
 
     def _push(self, s: PoseSample) -> None:
         with self._qlock:

@@ -10,6 +10,8 @@ written with ``repr`` (json's default), which round-trips exactly, so a replay i
 bit-identical to what was recorded. The first line is a header ``{"format":
 "xguidear-track/1", ...}``. Replay at 1× follows the injectable clock (sample i is released
 once ``clock() - start >= rx_i - rx_0``) or, with ``speed=None``, as fast as polled.
+Replayed samples are put on the replay's clock (DESIGN.md "Time": one clock): ``t`` is
+shifted by ``start - rx_0`` (and its spacing divided by ``speed``), poses stay bit-identical.
 Owner thread only (like every source's ``poll``).
 """
 
@@ -73,6 +75,13 @@ class RecordingSource(TrackingSource):
 
     def stats(self):
         return self.inner.stats()
+
+    def clock_status(self):
+        return self.inner.clock_status()
+
+    @property
+    def unknown_devices(self) -> tuple[str, ...]:
+        return self.inner.unknown_devices
 
 
 def read_recording(path) -> list[tuple[float, PoseSample]]:
@@ -140,6 +149,11 @@ class ReplaySource(TrackingSource):
         self._start: float | None = None
 
     @property
+    def shift_s(self) -> float | None:
+        """Replay clock minus recording clock (the first arrival maps to ``start()``)."""
+        return None if self._start is None else self._start - self._items[0][0]
+
+    @property
     def finished(self) -> bool:
         return self._i >= len(self._items)
 
@@ -162,10 +176,12 @@ class ReplaySource(TrackingSource):
             while end < len(self._items) and self._items[end][0] - rx0 <= elapsed:
                 end += 1
         out = []
+        rx0, scale = self._items[0][0], 1.0 / (self.speed or 1.0)
         for _, s in self._items[self._i:end]:
+            t = self._start + (s.t - rx0) * scale
             if not s.valid:
-                out.append(self._not_visible(s.marker, s.t, s.reason, s.latency_s))
-            elif (a := self._accept(s.marker, s.T.matrix, s.t, s.latency_s)) is not None:
+                out.append(self._not_visible(s.marker, t, s.reason, s.latency_s))
+            elif (a := self._accept(s.marker, s.T.matrix, t, s.latency_s)) is not None:
                 # keep the recorded matrix itself: bit-identical, not re-orthonormalised
                 out.append(PoseSample(a.marker, s.T, a.t, True, "", a.latency_s))
         self._i = end

@@ -8,7 +8,8 @@ garbage cannot flood the log). A sample with ``valid=False`` is a tracker's own 
 that the marker is not visible: it carries no pose and is counted as *invalid*.
 
 ``marker`` is the tracker's device name (``cfg.markers.*``, PLUS style ``CarmToTracker``).
-Units: mm; ``t`` seconds on the source's clock (see each source). Thread-safe: a source's
+Units: mm; ``t`` seconds on the console's clock (the ``clock`` the source was given:
+DESIGN.md "Time" — a source with a clock of its own maps it, see ``engine.clock_sync``). Thread-safe: a source's
 reader thread may count while any thread calls ``stats()``.
 """
 
@@ -36,7 +37,7 @@ _LOG_EVERY_S = 5.0
 class PoseSample:
     """One tracker report: ``T`` is ``T_S_<marker>`` (None when not ``valid``).
 
-    ``t``: acquisition time, seconds on the source's clock. ``latency_s``: how old the
+    ``t``: acquisition time, seconds on the console's clock. ``latency_s``: how old the
     sample was when it arrived, where the source can tell (header timestamps), else None.
     """
 
@@ -118,6 +119,16 @@ class TrackingSource(ABC):
 
     @abstractmethod
     def poll(self) -> list[PoseSample]: ...
+
+    def clock_status(self):
+        """How the source's own clock maps onto ours (``engine.clock_sync.ClockSyncStatus``);
+        None for sources that stamp samples on our clock themselves."""
+        return None
+
+    @property
+    def unknown_devices(self) -> tuple[str, ...]:
+        """Device names the source saw but ignores (not configured markers)."""
+        return ()
 
     def stats(self) -> SourceStats:
         with self._count_lock:

@@ -10,8 +10,9 @@ The history ring buffer serves DESIGN.md "Time": :meth:`MarkerStates.pose_at_exp
 takes the median of the last 200 ms before an exposure and flags motion or staleness.
 
 Times: arrival ages use the injectable ``clock`` (default ``time.monotonic``); history is
-keyed by the samples' own ``t`` (the source clock), which is what an exposure time must be
-expressed in. Thread-safe: one thread updates, any thread may read.
+keyed by the samples' own ``t`` — acquisition times on the same console clock (sources
+map their own clocks onto it, DESIGN.md "Time"), which is what an exposure time is in.
+Thread-safe: one thread (the engine's) updates; reads change nothing, any thread may read.
 """
 
 from __future__ import annotations
@@ -76,17 +77,17 @@ class ShotPose:
 
 
 class _Track:
-    __slots__ = ("history", "last_valid", "last_arrival", "last_sample", "gap_counted",
-                 "stale_periods", "lost_periods")
+    __slots__ = ("history", "last_valid", "last_arrival", "last_sample", "stale_periods",
+                 "lost_periods", "latencies")
 
     def __init__(self, maxlen: int):
         self.history: deque[tuple[float, RigidTransform | None]] = deque(maxlen=maxlen)
         self.last_valid: PoseSample | None = None
         self.last_arrival = None
         self.last_sample: PoseSample | None = None
-        self.gap_counted = False
-        self.stale_periods = 0
+        self.stale_periods = 0          # gaps that have closed
         self.lost_periods = 0
+        self.latencies: deque[float] = deque(maxlen=1024)
 
 
 class MarkerStates:
@@ -106,7 +107,9 @@ class MarkerStates:
             return tuple(self._tracks)
 
     def update(self, samples: Iterable[PoseSample]) -> None:
-        """Take samples from a source's ``poll()`` (arrival time = ``clock()`` now)."""
+        """Take samples from a source's ``poll()`` (arrival time = ``clock()`` now).
+        The only method that changes state: reads (``status``, ``snapshot``,
+        ``pose_at_exposure``) never do, so any thread may read."""
         now = self.clock()
         with self._lock:
             for s in samples:
@@ -114,14 +117,14 @@ class MarkerStates:
                 if tr is None:
                     tr = self._tracks[s.marker] = _Track(self._maxlen)
                 if s.valid and s.T is not None:
-                    if (tr.last_arrival is not None and not tr.gap_counted
-                            and tr.last_sample is not None and tr.last_sample.valid
+                    if (tr.last_arrival is not None and tr.last_sample is not None and tr.last_sample.valid
                             and now - tr.last_arrival > self.stale_after_s):
-                        tr.stale_periods += 1
-                    tr.gap_counted = False
+                        tr.stale_periods += 1          # a gap that has just closed
                     tr.last_valid = s
                     tr.last_arrival = now
                     tr.history.append((s.t, s.T))
+                    if s.latency_s is not None:
+                        tr.latencies.append(s.latency_s)
                 else:
                     if tr.last_sample is None or tr.last_sample.valid:
                         tr.lost_periods += 1
@@ -153,13 +156,19 @@ class MarkerStates:
             state, reason = "lost", tr.last_sample.reason or "not visible"
         elif age > self.stale_after_s:
             state, reason = "stale", f"no update for {age:.2f} s"
-            if not tr.gap_counted:
-                tr.gap_counted = True
-                tr.stale_periods += 1
         else:
             state, reason = "ok", ""
+        periods = tr.stale_periods + (state == "stale")      # the gap going on counts already
         return MarkerStatus(marker, state, last_T if state == "ok" else None, last_T, t_sample,
-                            age, reason, tr.stale_periods, tr.lost_periods)
+                            age, reason, periods, tr.lost_periods)
+
+    def latency_p95_s(self, marker: str) -> float | None:
+        """95th percentile of the sources' reported latencies over the last samples (None
+        when the source reports none)."""
+        with self._lock:
+            tr = self._tracks.get(marker)
+            lat = list(tr.latencies) if tr is not None else []
+        return float(np.percentile(lat, 95)) if lat else None
 
     def pose_at_exposure(self, marker: str, t_exposure: float, window_s: float = 0.2,
                          latency_s: float = 0.0) -> ShotPose:

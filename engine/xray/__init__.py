@@ -5,8 +5,8 @@
 ``can_shoot`` (the simulated C-arm). :func:`shot_poses` takes a shot's poses from the
 tracking watchdog per DESIGN.md "Time".
 
-``clock`` must be the clock the tracking samples' ``t`` is on (``time.monotonic`` for the
-simulated OR, the sender's Unix time for OpenIGTLink tracking): ``t_exposure`` is read off it.
+``clock`` is the console's clock, the one every tracking sample's ``t`` is on (DESIGN.md
+"Time"); ``t_exposure`` is on it too: sources with clocks of their own map them onto it.
 """
 
 from __future__ import annotations
@@ -21,9 +21,10 @@ from engine.xray.source import (XRayImage, XRayImportError, XRaySource, XRaySour
 
 
 def open_xray_source(cfg: Config, *, clock: Callable[[], float] = time.monotonic, sim_or=None,
-                     render=None, frames=None) -> XRaySource:
+                     render=None, frames=None, clock_offset=None) -> XRaySource:
     """A (not yet started) source for ``cfg.xray.source``. ``sim`` needs the simulated OR and
-    a renderer (``sim_carm.make_drr_renderer``); ``frames`` replaces the grabber's capture."""
+    a renderer (``sim_carm.make_drr_renderer``); ``frames`` replaces the grabber's capture;
+    ``clock_offset`` (IGTL IMAGE) shares the tracking client's estimate of the sender's clock."""
     kind = cfg.xray.source
     if kind == "sim":
         from engine.xray.sim_carm import SimCArm
@@ -42,7 +43,7 @@ def open_xray_source(cfg: Config, *, clock: Callable[[], float] = time.monotonic
     if kind == "igtl":
         from engine.xray.igtl_image import IgtlImageSource
 
-        return IgtlImageSource.from_config(cfg, wall_clock=clock)
+        return IgtlImageSource.from_config(cfg, clock=clock, clock_offset=clock_offset)
     raise XRaySourceError(kind, "must be 'sim', 'dicom', 'grabber' or 'igtl'")
 
 

@@ -1,27 +1,32 @@
-"""One DICOM X-ray file (DX, XA, CR, RF, secondary capture) into an :class:`XRayImage`.
+"""One DICOM X-ray file (DX, XA, CR, RF, secondary capture) into :class:`XRayImage`s.
 
-Pixel values: the Modality LUT (or Rescale Slope/Intercept) is applied; a MONOCHROME1
-image (minimum = white) is inverted to the MONOCHROME2 convention (minimum = black) within
-the range the stored bits can take after that LUT, so larger values are always brighter
-in a radiograph, i.e. more attenuation. No VOI window is applied (that is display).
-A multi-frame file (a fluoroscopy loop) gives its last frame (the "last image hold"),
-with a warning. Colour images are refused.
+The file's own geometry comes first (DESIGN.md "X-ray images into the detector frame";
+the rules are in :mod:`engine.xray.dicom_geometry`):
 
-Orientation: where present, (0070,0042) ImageRotation (clockwise, 0/90/180/270) and then
-(0070,0041) ImageHorizontalFlip (PS3.3 C.10.6: rotation first, flip after) are applied to
-bring the stored image into the detector frame; then the configured
-``xray.image_to_detector``. Vendors differ in whether these tags describe a display
-preference or the stored image: confirm with a marked phantom and correct the rest with
-``image_to_detector``.
+- Pixels: the Modality LUT (or Rescale Slope/Intercept) is applied; then the image is put
+  into the project's convention, **larger = more attenuation**, by the file's polarity tags
+  (or ``xray.dicom.polarity`` when set): an image whose values follow the beam intensity
+  (a fluoroscopy frame, MONOCHROME1, Pixel Intensity Relationship Sign +1) is inverted
+  within the range its stored bits can take. No VOI window is applied (that is display).
+- Orientation: (0018,7032/7034) Field of View Rotation / Horizontal Flip are undone into the
+  detector frame; then the configured ``xray.image_to_detector`` (vendor quirks a marked
+  phantom revealed). (0070,0041/0042) are display hints: recorded, never applied.
+- ``K``: from (0018,1164) Imager Pixel Spacing and (0018,1110) Distance Source to Detector
+  (``xray.dicom.intrinsics: file``), or from the configured C-arm (``carm``, what a C-arm
+  calibration supplies); a file without those tags falls back to the configured C-arm
+  with a warning. Either way, a disagreement with the configured C-arm beyond
+  ``xray.geometry_tolerance`` is a warning.
+- Multi-frame XA/RF (a cine loop): the last frame (last-image hold), or each frame as its
+  own image (``xray.dicom.multiframe: each``), frame ``i`` exposed ``(n-1-i)`` frame times
+  (0018,1063 / 0018,1065 / 0018,0040) before the last.
+- (0018,1510/1511) Positioner Primary/Secondary Angles go to ``meta["positioner_deg"]`` for
+  the procedure's cross-check against the tracked C-arm.
 
-Geometry: (0018,1110) DistanceSourceToDetector and (0018,1164) ImagerPixelSpacing are
-kept in ``meta`` and checked against the configured C-arm (``xray.geometry_tolerance``,
-1 %); ``K`` always comes from the configured (calibrated) C-arm.
-
-Privacy: patient name/ID go to ``meta["patient"]`` (redacted repr) only; pydicom's own
-warnings are counted, not quoted (they may quote element values). Errors: any problem is
-one :class:`XRayImportError`. ``warnings.catch_warnings`` is process-global, so call this
-from one thread at a time (the engine thread).
+Privacy: patient name/ID go to ``meta["patient"]`` (redacted repr) only; the session keeps
+them in its own folder. pydicom's own warnings are counted, not quoted (they may quote
+element values). Errors: any problem is one :class:`XRayImportError`.
+``warnings.catch_warnings`` is process-global: call this from one thread at a time (the
+procedure thread).
 """
 
 from __future__ import annotations
@@ -34,9 +39,12 @@ import numpy as np
 
 from engine.config import Config
 from engine.ct.volume import PatientIdentity
+from engine.xray import dicom_geometry as geo
 from engine.xray.source import XRayImage, XRayImportError, geometry_warnings, into_detector
 
 MONOCHROME = ("MONOCHROME1", "MONOCHROME2")
+_PROVENANCE = ("Modality", "SOPClassUID", "AcquisitionDateTime", "AcquisitionDate", "AcquisitionTime",
+               "ContentDate", "ContentTime", "Manufacturer", "ManufacturerModelName")
 
 
 def _float(ds, keyword):
@@ -44,9 +52,10 @@ def _float(ds, keyword):
     if v is None or v == "":
         return None
     try:
-        return float(v)
+        x = float(v)
     except (TypeError, ValueError):
         return None
+    return x if np.isfinite(x) else None
 
 
 def _floats(ds, keyword):
@@ -62,6 +71,10 @@ def _floats(ds, keyword):
     return vals if vals and all(np.isfinite(vals)) and all(x > 0 for x in vals) else None
 
 
+def _text(ds, keyword) -> str:
+    return str(ds.get(keyword, "") or "").strip().upper()
+
+
 def _modality_range(ds, apply_modality_lut) -> tuple[float, float]:
     """(lo, hi) the stored bits can take, through the Modality LUT."""
     bits = int(ds.get("BitsStored", ds.get("BitsAllocated", 16)))
@@ -71,21 +84,49 @@ def _modality_range(ds, apply_modality_lut) -> tuple[float, float]:
     return float(r.min()), float(r.max())
 
 
-def _pixels(ds, warn: list[str]) -> np.ndarray:
-    from pydicom.pixels import apply_modality_lut
+def _polarity(ds, cfg: Config, meta: dict) -> bool:
+    """True if larger values (after the Modality LUT) mean more attenuation."""
+    forced = cfg.xray.dicom.polarity
+    if forced != "auto":
+        meta["polarity"] = f"{forced} (xray.dicom.polarity)"
+        return forced == "attenuation"
+    sign = ds.get("PixelIntensityRelationshipSign")
+    try:
+        sign = int(sign) if sign not in (None, "") else None
+    except (TypeError, ValueError):
+        sign = None
+    up, why = geo.grows_with_attenuation(_text(ds, "PhotometricInterpretation"), sign,
+                                         _text(ds, "PixelIntensityRelationship"),
+                                         _text(ds, "PresentationLUTShape"), _text(ds, "Modality"))
+    meta["polarity"] = ("attenuation" if up else "intensity (inverted)") + f": {why}"
+    return up
 
-    photometric = str(ds.get("PhotometricInterpretation", "")).strip().upper()
+
+def _frames(ds, cfg: Config, warn: list[str]) -> list[np.ndarray]:
+    """The stored frames to use, each 2D (``multiframe``: the last, or each)."""
+    photometric = _text(ds, "PhotometricInterpretation")
     if photometric not in MONOCHROME or int(ds.get("SamplesPerPixel", 1)) != 1:
         raise ValueError(f"not a greyscale image (PhotometricInterpretation {photometric or 'missing'})")
     arr = ds.pixel_array
-    frames = int(ds.get("NumberOfFrames", 1) or 1)
-    if frames > 1 and arr.ndim == 3:
-        warn.append(f"multi-frame image ({frames} frames): the last frame is used")
-        arr = arr[-1]
-    if arr.ndim != 2:
-        raise ValueError(f"pixel data of shape {arr.shape}, not one 2D frame")
-    out = np.asarray(apply_modality_lut(arr, ds))
-    if photometric == "MONOCHROME1":
+    n = int(ds.get("NumberOfFrames", 1) or 1)
+    if n > 1 and arr.ndim == 3:
+        if cfg.xray.dicom.multiframe == "last":
+            warn.append(f"multi-frame image ({n} frames): the last frame is used")
+            frames = [arr[-1]]
+        else:
+            frames = list(arr)
+    else:
+        frames = [arr]
+    if any(f.ndim != 2 for f in frames):
+        raise ValueError(f"pixel data of shape {arr.shape}, not 2D frames")
+    return frames
+
+
+def _convert(frame: np.ndarray, ds, attenuation_up: bool) -> np.ndarray:
+    from pydicom.pixels import apply_modality_lut
+
+    out = np.asarray(apply_modality_lut(frame, ds))
+    if not attenuation_up:
         lo, hi = _modality_range(ds, apply_modality_lut)
         out = (lo + hi) - out.astype(np.float64)
     if np.issubdtype(out.dtype, np.integer) or np.all(out == np.round(out)):
@@ -97,27 +138,35 @@ def _pixels(ds, warn: list[str]) -> np.ndarray:
     return out
 
 
-def _orient(arr: np.ndarray, ds, meta: dict) -> np.ndarray:
-    rot = ds.get("ImageRotation")
-    flip = str(ds.get("ImageHorizontalFlip", "") or "").strip().upper()
-    if rot not in (None, ""):
-        rot = int(rot)
-        if rot not in (0, 90, 180, 270):
-            raise ValueError(f"ImageRotation {rot} is not 0, 90, 180 or 270")
-        meta["image_rotation_deg"] = rot
-        arr = np.rot90(arr, k=-rot // 90)                # clockwise
-    if flip not in ("", "Y", "N"):
-        raise ValueError(f"ImageHorizontalFlip {flip!r} is not Y or N")
-    if flip:
-        meta["image_horizontal_flip"] = flip == "Y"
-    if flip == "Y":
-        arr = arr[:, ::-1]
-    return np.ascontiguousarray(arr)
+def _fov(ds, meta: dict) -> tuple[int, bool]:
+    rot = ds.get("FieldOfViewRotation")
+    rot = int(float(rot)) if rot not in (None, "") else 0
+    flip = _text(ds, "FieldOfViewHorizontalFlip")
+    if flip not in ("", "YES", "NO"):
+        raise ValueError(f"Field of View Horizontal Flip {flip!r} is not YES or NO")
+    if rot not in geo.ROTATIONS:
+        raise ValueError(f"Field of View Rotation {rot} is not 0, 90, 180 or 270")
+    meta["field_of_view"] = {"rotation_deg": rot, "horizontal_flip": flip == "YES"}
+    hints = {k: str(ds.get(k)) for k in ("ImageRotation", "ImageHorizontalFlip") if ds.get(k) not in (None, "")}
+    if hints:
+        meta["presentation_hints"] = hints                 # display hints: never applied
+    return rot, flip == "YES"
 
 
-def read_dicom(path, cfg: Config, t_exposure: float) -> XRayImage:
-    """Read ``path`` as an X-ray exposed at ``t_exposure`` (tracking clock). Raises
-    XRayImportError (with the path; show it, don't log it) for anything unusable."""
+def _frame_time_s(ds, n: int) -> float | None:
+    ft = _float(ds, "FrameTime")
+    if ft:
+        return ft / 1000.0
+    vec = _floats(ds, "FrameTimeVector")
+    if vec and len(vec) == n:
+        return float(np.mean(vec[1:])) / 1000.0 if n > 1 else None
+    rate = _float(ds, "CineRate")
+    return 1.0 / rate if rate else None
+
+
+def read_dicom_frames(path, cfg: Config, t_exposure: float) -> list[XRayImage]:
+    """Read ``path`` as X-rays (one per frame used), the last exposed at ``t_exposure`` (the
+    console's clock). Raises XRayImportError (with the path: show it, don't log it)."""
     import pydicom
     from pydicom.errors import BytesLengthException, InvalidDicomError
 
@@ -135,8 +184,11 @@ def read_dicom(path, cfg: Config, t_exposure: float) -> XRayImage:
             ds = pydicom.dcmread(path)
             if "PixelData" not in ds:
                 raise ValueError("no pixel data (not an image)")
-            arr = _orient(_pixels(ds, warn), ds, meta)
+            up = _polarity(ds, cfg, meta)
+            rot, flip = _fov(ds, meta)
+            frames = [geo.undo_field_of_view(_convert(f, ds, up), rot, flip) for f in _frames(ds, cfg, warn)]
             sdd, spacing = _facts(ds, meta)            # element values are parsed lazily: inside
+            frame_s = _frame_time_s(ds, len(frames)) if len(frames) > 1 else None
         except InvalidDicomError:
             raise XRayImportError(path, "not a DICOM file") from None
         except OSError as exc:
@@ -149,25 +201,51 @@ def read_dicom(path, cfg: Config, t_exposure: float) -> XRayImage:
             raise XRayImportError(path, f"unusable DICOM ({msg})") from None
     if caught:
         warn.append(f"pydicom reported {len(caught)} problem(s) with the file's elements")
-    warn += geometry_warnings(cfg.carm, sdd, spacing, arr.shape[1], cfg.xray.geometry_tolerance)
-    img, K, _ = into_detector(arr, cfg.xray.image_to_detector, cfg.carm)
-    meta["warnings"] = warn
-    return XRayImage(img, K, float(t_exposure), cfg.xray.exposure_s, "dicom", meta)
+    h, w = frames[0].shape
+    uv_spacing = geo.detector_spacing(spacing, rot) if spacing else None
+    warn += geometry_warnings(cfg.carm, sdd, list(uv_spacing) if uv_spacing else None, w,
+                              cfg.xray.geometry_tolerance)
+    from_file = cfg.xray.dicom.intrinsics == "file" and sdd is not None and uv_spacing is not None
+    if cfg.xray.dicom.intrinsics == "file" and not from_file:
+        warn.append("no Imager Pixel Spacing / Distance Source to Detector in the file: K from the "
+                    "configured C-arm (the image is assumed to span its detector)")
+    meta["K_from"] = "file" if from_file else "carm"
+    if len(frames) > 1 and frame_s is None:
+        warn.append(f"{len(frames)} frames without a frame time: all taken at the file's exposure")
+    tf = cfg.xray.image_to_detector
+    out = []
+    for i, f in enumerate(frames):
+        K_base = geo.intrinsics_from_tags(sdd, uv_spacing, w, h) if from_file else None
+        img, K, _ = into_detector(f, tf, cfg.carm, K_base=K_base)
+        m = dict(meta, warnings=list(warn), frame=i, frames=len(frames))
+        t = float(t_exposure) - (len(frames) - 1 - i) * (frame_s or 0.0)
+        out.append(XRayImage(img, K, t, cfg.xray.exposure_s, "dicom", m))
+    return out
+
+
+def read_dicom(path, cfg: Config, t_exposure: float) -> XRayImage:
+    """The last (or only) frame of :func:`read_dicom_frames`."""
+    return read_dicom_frames(path, cfg, t_exposure)[-1]
 
 
 def _facts(ds, meta: dict):
     """Geometry, provenance and (kept apart) patient identity into ``meta``; (sdd, spacing)."""
     sdd, spacing = _float(ds, "DistanceSourceToDetector"), _floats(ds, "ImagerPixelSpacing")
+    if sdd is not None and sdd <= 0:
+        sdd = None
     if sdd is not None:
         meta["sdd_mm"] = sdd
     if spacing is not None:
         meta["imager_pixel_spacing_mm"] = spacing
-    for key in ("Modality", "SOPClassUID", "AcquisitionDateTime", "AcquisitionDate", "AcquisitionTime",
-                "ContentDate", "ContentTime", "Manufacturer", "ManufacturerModelName"):
+    a, b = _float(ds, "PositionerPrimaryAngle"), _float(ds, "PositionerSecondaryAngle")
+    if a is not None and b is not None:
+        meta["positioner_deg"] = [a, b]
+    for key in _PROVENANCE:
         if ds.get(key) not in (None, ""):
             meta[key] = str(ds.get(key))
     meta["photometric"] = str(ds.PhotometricInterpretation)
-    patient = {k: str(ds.get(kw)) for k, kw in (("name", "PatientName"), ("id", "PatientID"))
+    patient = {k: str(ds.get(kw)) for k, kw in (("name", "PatientName"), ("id", "PatientID"),
+                                                  ("birth_date", "PatientBirthDate"))
                if ds.get(kw) not in (None, "")}
     if patient:
         meta["patient"] = PatientIdentity(patient)

@@ -8,9 +8,12 @@ each file (name + inode) is read exactly once, good or bad: a bad file is counte
 Files already in the folder when watching starts are earlier exports and are skipped;
 hidden files (``.name``) and empty files are not candidates.
 
-``t_exposure`` of a watched file: when the scan first saw it (``clock``, which must be the
-tracking clock); the export delay is the configured ``xray.latency_s``. An imported file
-(``import_file``) is stamped now, with a warning: its poses are those at import.
+``t_exposure`` of a watched file (DESIGN.md "Time"): when the scan first saw it — even
+half-written — minus the configured export delay ``xray.latency_s``, on ``clock`` (the
+console's clock, which every tracking sample is on). A multi-frame file read frame by
+frame (``xray.dicom.multiframe: each``) gives one image per frame, timed back from there.
+An imported file (``import_file``) is stamped now, with a warning: its poses are those at
+import.
 
 Threads: everything runs on the owner's thread inside ``poll()`` / ``import_file()``.
 """
@@ -25,7 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from engine.config import Config
-from engine.xray.dicom_read import read_dicom
+from engine.xray.dicom_read import read_dicom, read_dicom_frames
 from engine.xray.source import XRayImage, XRayImportError, XRaySource, XRaySourceError, anonymous_name
 
 log = logging.getLogger(__name__)
@@ -141,9 +144,10 @@ class DicomSource(XRaySource):
             self._done.add(key)                      # before reading: a bad file is never retried
             path = self.folder / key[0]
             try:
-                img = read_dicom(path, self.cfg, first_seen)
+                imgs = read_dicom_frames(path, self.cfg, first_seen - self.cfg.xray.latency_s)
             except XRayImportError as exc:
                 self._reject(exc.reason, anonymous_name(key[0]))
                 continue
-            img.meta["file_tag"] = anonymous_name(key[0])
-            self._deliver(img)
+            for img in imgs:
+                img.meta["file_tag"] = anonymous_name(key[0])
+                self._deliver(img)

@@ -12,8 +12,10 @@ oversize body, truncation) is closed and reconnected, backing off as ``tracking.
 Orientation: IGTL's i axis is the image's columns, j its rows; then ``image_to_detector``.
 Pixel spacing (the ijk-to-world column norms; exactly 1 mm is taken as "not given", pyigtl's
 default) is checked like DICOM's (``xray.geometry_tolerance``).
-``t_exposure``: the header timestamp (the sender's clock, Unix seconds — the same clock as
-an OpenIGTLink tracker's samples), else the arrival time on ``wall_clock``.
+``t_exposure``: the header timestamp mapped onto our ``clock`` through a measured offset
+(``engine.clock_sync``: the sender's clock may be hours off); the stack hands in the
+tracking client's estimator when both connect to the same host (one PLUS server, one
+clock), else this source measures its own. A message without a timestamp: its arrival.
 Threads: the reader runs on "xray-igtl"; ``poll``/``start``/``stop`` from the owner.
 """
 
@@ -26,6 +28,7 @@ from typing import Callable
 
 import numpy as np
 
+from engine.clock_sync import ClockOffset
 from engine.config import Config
 from engine.igtl_wire import WireError, client_loop, read_message
 from engine.xray.source import XRayImage, XRayImportError, XRaySource, geometry_warnings, into_detector
@@ -62,13 +65,14 @@ class IgtlImageSource(XRaySource):
     """IMAGE messages from an OpenIGTLink server, one XRayImage each."""
 
     def __init__(self, host: str, port: int, cfg: Config, device: str | None = None,
-                 wall_clock: Callable[[], float] = time.time):
+                 clock: Callable[[], float] = time.monotonic, clock_offset: ClockOffset | None = None):
         super().__init__(f"igtl-image://{host}:{port}")
         self.host, self.port = host, int(port)
         self.cfg = cfg
         self.limits = cfg.tracking.igtl
         self.device = cfg.xray.igtl.device if device is None else device
-        self.wall_clock = wall_clock
+        self.clock = clock
+        self.clock_offset = clock_offset or ClockOffset()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.connected = False
@@ -132,7 +136,7 @@ class IgtlImageSource(XRaySource):
         spacing = None if np.allclose(spacing, 1.0) else spacing     # pyigtl's default: not given
         meta["warnings"] = geometry_warnings(self.cfg.carm, None, spacing,
                                              arr.shape[1], self.cfg.xray.geometry_tolerance)
-        t = head.timestamp if head.timestamp is not None else self.wall_clock()
+        t, _ = self.clock_offset.map(head.timestamp, self.clock())
         img, K, _ = into_detector(arr, self.cfg.xray.image_to_detector, self.cfg.carm)
         self._deliver(XRayImage(img, K, float(t), self.cfg.xray.exposure_s, "igtl", meta))
         return True

@@ -1,15 +1,15 @@
 """A shot's poses, per DESIGN.md "Time", on top of the tracking watchdog's pose history.
 
-Each marker's pose is the median over the 200 ms before the exposure, shifted back by the
-configured X-ray latency (``xray.latency_s``); ``tracking.state.MarkerStates`` does the
-window and its flags. The rule here: the shot is **moved** if the C-arm or the patient
+Each marker's pose is the median over the 200 ms before the exposure (``t_exposure`` on the
+console's clock; a source that learns of an exposure late — a DICOM export — has already
+subtracted ``xray.latency_s``); ``tracking.state.MarkerStates`` does the window and flags. The rule here: the shot is **moved** if the C-arm or the patient
 marker moved more than 0.5 mm / 0.2° within the window, **stale** if either had no fresh
 valid pose there. A flagged shot is still stored and counted; it is drawn without an
 overlay (``overlay_ok`` False). The tool and any other marker asked for are reported in
 ``tracker_poses`` but never flag the shot (the cannula moves while the surgeon works).
 
-Call once tracking samples up to ``t_exposure - latency_s`` have arrived (the tracker's own
-latency later). ``t_exposure`` is on the tracking samples' clock. Pure; any thread.
+Call once tracking samples up to ``t_exposure`` have arrived (the tracker's own latency
+later). Pure; any thread.
 """
 
 from __future__ import annotations
@@ -56,12 +56,11 @@ class ShotPoses:
 def shot_poses(states: MarkerStates, t_exposure: float, cfg: Config,
                extra_markers: Iterable[str] | None = None, window_s: float = WINDOW_S) -> ShotPoses:
     """Median poses of the C-arm and patient markers (and ``extra_markers``, by default the
-    tool) over ``[t - latency - window_s, t - latency]``, flagged per the rule above."""
+    tool) over ``[t - window_s, t]``, flagged per the rule above."""
     carm, patient = cfg.markers.carm, cfg.markers.patient
     extra = [cfg.markers.tool] if extra_markers is None else list(extra_markers)
     names = [carm, patient] + [m for m in extra if m not in (carm, patient)]
-    poses = {m: states.pose_at_exposure(m, t_exposure, window_s=window_s,
-                                        latency_s=cfg.xray.latency_s) for m in names}
+    poses = {m: states.pose_at_exposure(m, t_exposure, window_s=window_s) for m in names}
     reasons = []
     for m in (carm, patient):
         p = poses[m]

@@ -16,7 +16,7 @@ for ``sim``.
 Renderer: ``render(T_pre_source, K, width, height, rng) -> (H, W) float`` of −ln(I/I0)
 (noise included; ``rng`` seeds it). :func:`make_drr_renderer` builds one from an
 ``engine.drr.Projector`` (polychromatic + quantum noise). Each shot's noise is seeded by
-(``seed``, shot number): reproducible. Thread: the owner (engine thread) calls ``shoot``.
+(``seed``, shot number): reproducible. Thread: the owner (the procedure thread) calls ``shoot``.
 """
 
 from __future__ import annotations

@@ -10,10 +10,11 @@ Conventions of ``XRayImage.image``: (H, W), float32 or uint16, pixel (u, v) = (c
 as seen from the source; **larger values mean more attenuation** (bone bright: raw
 −ln(I/I0), or a MONOCHROME2 radiograph). The simulated C-arm and the frame grabber set the
 pixels outside the detector's circular field of view to 0 (``meta["fov_circle_px"]``);
-DICOM and IGTL images come as the device made them. ``t_exposure``: the exposure's start, seconds on the *tracking* clock (the
-clock the tracking samples' ``t`` is on), before the configured ``xray.latency_s``.
+DICOM and IGTL images come as the device made them. ``t_exposure``: the exposure, seconds on
+the console's clock — the one every tracking sample is on (DESIGN.md "Time"); each source
+maps its own timing onto it (a DICOM file: first sight minus ``xray.latency_s``).
 
-Threads: ``start``/``stop``/``poll``/``shoot`` belong to one owner (the engine thread);
+Threads: ``start``/``stop``/``poll``/``shoot`` belong to one owner (the procedure thread);
 sources with a reader thread hand images over through a lock; ``stats()`` from any thread.
 """
 
@@ -123,33 +124,40 @@ class XRayStats:
 # -- geometry helpers ------------------------------------------------------------------
 
 def detector_K(carm: CArmModel, base_shape: tuple[int, int], tf: ImageTransform,
-               pixel_mm: float | None = None, centre=None) -> np.ndarray:
+               pixel_mm: float | None = None, centre=None, K_base=None) -> np.ndarray:
     """Intrinsics of an image of ``base_shape`` (H, W) after ``tf``.
 
-    By default the base image (as the source delivers it, before ``image_to_detector``)
-    spans the detector's width: its pixel is ``detector_mm / W`` and its principal point
-    the image centre; ``pixel_mm`` / ``centre`` (u, v) override that (a grabbed screen,
-    scaled by its FOV circle). The crop/flip/rotation move the principal point, the scale
-    multiplies f.
+    ``K_base``: the base image's own intrinsics (a DICOM file's tags). Without it the base
+    image (as the source delivers it, before ``image_to_detector``) spans the detector's
+    width: its pixel is ``detector_mm / W`` and its principal point the image centre;
+    ``pixel_mm`` / ``centre`` (u, v) override that (a grabbed screen, scaled by its FOV
+    circle). The crop/flip/rotation move the principal point (a 90° turn swaps the focal
+    lengths), the scale multiplies them.
     """
     h, w = base_shape[:2]
-    px = carm.detector_mm / w if pixel_mm is None else float(pixel_mm)
-    f = carm.sdd_mm / px * tf.scale
-    c0 = [(w - 1) / 2.0, (h - 1) / 2.0] if centre is None else list(centre)
+    if K_base is None:
+        px = carm.detector_mm / w if pixel_mm is None else float(pixel_mm)
+        c0 = [(w - 1) / 2.0, (h - 1) / 2.0] if centre is None else list(centre)
+        fu = fv = carm.sdd_mm / px
+    else:
+        Kb = np.asarray(K_base, dtype=np.float64)
+        fu, fv, c0 = Kb[0, 0], Kb[1, 1], [Kb[0, 2], Kb[1, 2]]
+    if tf.rotate_deg in (90, 270):
+        fu, fv = fv, fu
     c = apply_to_points([c0], tf, (h, w))[0]
-    return np.array([[f, 0.0, c[0]], [0.0, f, c[1]], [0.0, 0.0, 1.0]])
+    return np.array([[fu * tf.scale, 0.0, c[0]], [0.0, fv * tf.scale, c[1]], [0.0, 0.0, 1.0]])
 
 
 def into_detector(img: np.ndarray, tf: ImageTransform, carm: CArmModel,
                   fov_circle: tuple[float, float, float] | None = None, pixel_mm: float | None = None,
-                  centre=None):
+                  centre=None, K_base=None):
     """Apply the ``image_to_detector`` step: ``(image, K, fov_circle)`` in the detector frame.
 
     ``fov_circle`` (cx, cy, r) in base-image pixels is carried along (None stays None);
-    ``pixel_mm`` / ``centre`` as for :func:`detector_K`.
+    ``pixel_mm`` / ``centre`` / ``K_base`` as for :func:`detector_K`.
     """
     out = apply_to_image(img, tf)
-    K = detector_K(carm, img.shape, tf, pixel_mm, centre)
+    K = detector_K(carm, img.shape, tf, pixel_mm, centre, K_base)
     circle = None
     if fov_circle is not None:
         c = apply_to_points([fov_circle[:2]], tf, img.shape[:2])[0]

@@ -41,7 +41,7 @@ def console_config(tmp_path, quiet=False):
 
 
 class Console:
-    def __init__(self, qtbot, cfg, ct, session_folder=None, resume=False):
+    def __init__(self, qtbot, cfg, ct, session_folder=None, resume=False, bone=False):
         make_app()
         self.qtbot = qtbot
         self.win = MainWindow(cfg)
@@ -49,10 +49,12 @@ class Console:
         self.win.resize(1700, 1000)
         self.win.show()
         self.win.view3d.start()
+        if bone:                                   # as ConsoleApp does: the surface, then the stack
+            from console.vtk_util import bone_surface
+
+            self.win.on_ct_loaded(ct, bone_surface(ct.volume.hu, ct.volume.affine))
         self.stack = build_stack(cfg, session_folder, ct=ct, resume=resume)
         self.ctl = ConsoleController(self.win, self.stack)
-        self.confirmations = []
-        self.ctl.confirm = lambda text: self.confirmations.append(text) or True
         self.stack.start()
         qtbot.waitUntil(lambda: self.ctl.state is not None, timeout=5000)
 
@@ -73,6 +75,13 @@ class Console:
         assert self.stack.procedure.wait_until_idle(60)
         st = self.stack.procedure.state()
         self.qtbot.waitUntil(lambda: self.ctl.state is st, timeout=5000)
+
+    def answer(self, answer):
+        """Click one of the confirm bar's answers (the question must be showing)."""
+        bar = self.win.confirm_bar
+        assert bar.isVisible() and answer in bar.buttons, (bar.text.text(), list(bar.buttons))
+        self.qtbot.mouseClick(bar.buttons[answer], Qt.MouseButton.LeftButton)
+        self.settle()
 
     def aim(self, view, side):
         self.stack.sim_or.aim_carm(view_direction(view, side), view_target(view, side))
@@ -198,9 +207,9 @@ def test_drawn_trajectory_passes_through_an_x_rayed_bead_on_the_cannula_axis(qtb
     tip = bead - BEAD_S_MM * d                        # the axis passes exactly through the bead
     c = Console(qtbot, console_config(tmp_path, quiet=True), LoadedCT(bead_vol, plans, "bead"))
     try:
-        c.stack.sim_or.set_tool_pose(tip, d, frame="pre")
         qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
-        c.settle()
+        c.settle()                                    # (the demo cannula moves to the side chosen)
+        c.stack.sim_or.set_tool_pose(tip, d, frame="pre")
         c.aim("ap", "left")
         c.click("capture")
         c.click("accept")
@@ -244,23 +253,64 @@ def test_drawn_trajectory_passes_through_an_x_rayed_bead_on_the_cannula_axis(qtb
         c.close()
 
 
-def test_cannula_on_the_other_side_warns_and_capture_asks(console, qtbot):
+def test_cannula_on_the_other_side_warns_and_capture_asks_without_a_modal_dialog(console, qtbot):
     c = console
     plans = c.stack.ct.plans
-    e = np.asarray(plans["right"]["entry"])
-    c.stack.sim_or.set_tool_pose(e + [0, 30, 0], [0, -1.0, 0], frame="pre")   # over the RIGHT entry
     qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
     c.settle()
+    e = np.asarray(plans["right"]["entry"])
+    c.stack.sim_or.set_tool_pose(e + [0, 30, 0], [0, -1.0, 0], frame="pre")   # over the RIGHT entry
     qtbot.waitUntil(lambda: c.win.side_warning.isVisible(), timeout=5000)
     assert "RIGHT" in c.win.side_warning.text() and "LEFT side is selected" in c.win.side_warning.text()
-    c.ctl.confirm = lambda text: False                  # the operator says no: no exposure
-    qtbot.mouseClick(c.win.workflow_bar.buttons["capture"], Qt.MouseButton.LeftButton)
-    c.settle()
-    assert c.ctl.state.step_counts.get("ap", 0) == 0
+    c.click("capture")                                  # the question shows in the window; nothing blocks
+    assert c.ctl.state.confirm is not None and c.ctl.state.confirm.kind == "side_mismatch"
+    assert c.win.confirm_bar.isVisible() and "Take the X-ray anyway" in c.win.confirm_bar.text.text()
+    c.answer("cancel")                                  # the operator says no: no exposure
+    assert c.ctl.state.step_counts.get("ap", 0) == 0 and not c.win.confirm_bar.isVisible()
+    c.click("capture")
+    c.answer("capture")                                 # yes: the X-ray is taken, and counted
+    assert c.ctl.state.step_counts["ap"] == 1 and c.ctl.state.view_state == "pending"
+    c.click("reject")
     c.stack.sim_or.set_tool_pose(np.asarray(plans["left"]["entry"]) + [0, 30, 0], [0, -1.0, 0], frame="pre")
     qtbot.waitUntil(lambda: not c.win.side_warning.isVisible(), timeout=5000)
     c.click("capture")                                  # now no question is asked
-    assert c.ctl.state.step_counts["ap"] == 1 and c.confirmations == []
+    assert c.ctl.state.step_counts["ap"] == 2 and c.ctl.state.confirm is None
+
+
+def test_capture_before_a_side_is_chosen_asks_for_the_side(console, qtbot):
+    c = console
+    assert c.ctl.state.side is None
+    c.click("capture")
+    q = c.ctl.state.confirm
+    assert q is not None and q.kind == "choose_side" and {"left", "right", "none"} <= set(c.win.confirm_bar.buttons)
+    assert len(c.stack.session.shots_on_disk) == 0      # nothing exposed before the answer
+    c.answer("right")
+    st = c.ctl.state
+    assert st.side == "right" and st.step_counts["ap"] == 1 and st.view_state == "pending"
+    assert c.ctl.shots[st.pending].side == "right"
+
+
+def test_unregistered_ct_shows_the_banner_hides_the_bone_until_registered(qtbot, tmp_path, phantom):
+    from engine.config import Registration
+    from engine.geometry import RigidTransform
+
+    vol, plans = phantom
+    cfg = dataclasses.replace(console_config(tmp_path), registration=Registration(state="unknown"))
+    c = Console(qtbot, cfg, LoadedCT(vol, plans, "phantom 2 mm"), bone=True)
+    try:
+        qtbot.waitUntil(lambda: "not registered" in c.win.banner.text(), timeout=5000)
+        assert c.win.banner.isVisible() and not c.win.view3d.bone_actor.GetVisibility()
+        qtbot.waitUntil(lambda: "not registered" in c.win.drr_panel.banner.text(), timeout=5000)
+        assert c.ctl.frames == 0
+        # a registration made while running (a wizard, register-xray): preview and bone come
+        T = RigidTransform(np.asarray(load_config(ROOT / "config" / "default.yaml").registration.T_P_Pre.matrix))
+        c.stack.registration.set(T, "markers", {"fre_mm": 0.3})
+        qtbot.waitUntil(lambda: c.ctl.frames > 0, timeout=20000)
+        assert c.win.view3d.bone_actor.GetVisibility() and not c.win.banner.isVisible()
+        assert "markers" in c.win.registration_label.text()
+        assert c.stack.session.registrations[-1]["method"] == "markers"      # journaled
+    finally:
+        c.close()
 
 
 def test_resumed_session_shows_its_accepted_shots_again(qtbot, tmp_path, phantom):

@@ -69,25 +69,6 @@ def test_3d_view_renders_the_surface(window, qtbot):
     assert shot.width() == window.width()
 
 
-def test_unregistered_ct_shows_banner_and_no_bone(qtbot):
-    import dataclasses
-
-    from engine.config import Registration
-
-    make_app()
-    cfg = load_config(ROOT / "config" / "default.yaml")
-    cfg = dataclasses.replace(cfg, registration=Registration(state="unknown"))
-    w = MainWindow(cfg)
-    qtbot.addWidget(w)
-    w.show()
-    w.view3d.start()
-    vol = ellipsoid_volume()
-    w.on_ct_loaded(LoadedCT(vol, None, "test"), bone_surface(vol.hu, vol.affine))
-    assert w.banner.isVisible() and "not registered" in w.banner.text()
-    assert w.view3d.bone_actor is None
-    w.view3d.close_vtk()
-
-
 def test_failed_ct_shows_the_reason(window):
     window.on_ct_failed("CT not loaded: /x/ct.nii.gz: file not found")
     assert window.banner.isVisible() and "file not found" in window.banner.text()

@@ -4,18 +4,10 @@ start at the bottom: an image seen from its source must look as it does in the 2
 import numpy as np
 
 from console.app import make_app
-from console.panels.scene3d import detector_corners
 from console.panels.view3d import View3D
 from console.screenshot import vtk_pixels
 from engine.geometry import intrinsics, look_at
-
-
-def test_detector_corners_known_answer():
-    K = intrinsics(1000.0, 49.5, 49.5)           # 100 px, f = 1000 px
-    T = look_at([0, 0, 0], [0, 0, 1], up_hint=[0, -1, 0])   # source frame = CT frame
-    c = detector_corners(T, K, 100, 100, 1000.0)
-    # edges at u = -0.5 and 99.5: x = (u - 49.5) / 1000 * 1000 mm = -50 and +50
-    assert np.allclose(c, [[-50, -50, 1000], [50, -50, 1000], [50, 50, 1000], [-50, 50, 1000]])
+from engine.presentation import frustum
 
 
 def test_texture_seen_from_the_source_is_upright(qtbot):
@@ -29,7 +21,7 @@ def test_texture_seen_from_the_source_is_upright(qtbot):
     T = look_at([0, 0, -800], [0, 0, 200], up_hint=[0, 1, 0])
     img = np.zeros((100, 100), np.uint8)
     img[:50, :50] = 255                           # top-left quadrant bright, as displayed
-    v.set_shot("ap", T, K, img, 1000.0)
+    v.set_shot("ap", frustum(T, K, 100, 100, 1000.0), img)
     cam = v.renderer.GetActiveCamera()
     cam.SetPosition(*T.t)                          # look from the source along the principal ray
     cam.SetFocalPoint(*(T @ np.array([0.0, 0, 1000.0])))

@@ -275,3 +275,54 @@ def test_nothing_listening_backs_off_and_stops_promptly():
     assert time.monotonic() - t0 < 1.0
     fails = client.stats().extra["connect_failures"]
     assert 2 <= fails <= 12                          # 20 ms doubling to 200 ms, not a busy loop
+
+
+# -- PLUS as it really sends ----------------------------------------------------------------
+
+@pytest.mark.parametrize("mode", ["TRANSFORM", "TDATA"])
+def test_plus_like_server_an_hour_ahead_lands_on_our_clock(mode):
+    from engine.config import load_config
+    from peers.or_truth import ORTruth
+    from peers.plus_server import PlusLikeServer
+
+    cfg = load_config(__import__("pathlib").Path(__file__).resolve().parents[3] / "config" / "default.yaml")
+    m = cfg.markers
+    truth = ORTruth(cfg.carm.T_C_Source, t0=time.monotonic())
+    srv = PlusLikeServer(truth, {"carm": m.carm, "patient": m.patient, "tool": m.tool}, mode=mode).start()
+    client = IgtlClient("127.0.0.1", srv.port, FAST, devices=(m.carm, m.patient, m.tool))
+    client.start()
+    got = []
+    try:
+        assert wait_for(lambda: got.extend(client.poll()) or len(got) > 60, timeout=8)
+    finally:
+        client.stop()
+        srv.stop()
+    now = time.monotonic()
+    assert {s.marker for s in got} == {m.carm, m.patient, m.tool}        # PLUS's other tools ignored
+    assert client.unknown_devices == ("ReferenceToTracker", "StylusTipToStylus")
+    ts = np.array([s.t for s in got])
+    assert np.all(ts <= now) and np.all(ts > now - 10)                   # our clock, not the sender's
+    st = client.clock_status()
+    assert st.mode == "sender" and st.offset_s == pytest.approx(time.monotonic() - time.time() - 3600, abs=0.05)
+    # a pose sampled at t on our clock is the true pose at t (the C-arm holding still: within noise)
+    held = [s for s in got if s.marker == m.carm and truth.angle(s.t - 0.05) == truth.angle(s.t + 0.05)]
+    assert len(held) > 10
+    for s in held:
+        assert np.linalg.norm(s.T.t - truth.carm(s.t).t) < 0.5
+    assert client.stats().markers[m.carm].rejected == 0
+
+
+def test_tdata_decoding_known_answer():
+    from engine.igtl_wire import decode_tdata
+    from peers.plus_server import tdata_message
+
+    a = np.eye(4)
+    a[:3, 3] = [1, 2, 3]
+    b = np.eye(4)
+    b[:3, :3] = rotation_about([0, 0, 1], 90.0)
+    raw = tdata_message("Tracker", [("CarmToTracker", a), ("PatientToTracker", b)], 10.5)
+    out = decode_tdata(raw[58:])
+    assert [n for n, _, _ in out] == ["CarmToTracker", "PatientToTracker"]
+    assert np.allclose(out[0][2], a, atol=1e-6) and np.allclose(out[1][2], b, atol=1e-6)
+    with pytest.raises(ValueError):
+        decode_tdata(raw[58:-3])

@@ -9,8 +9,9 @@ from engine.tracking.recording import RecordingSource, ReplayError, ReplaySource
 from engine.tracking.sim_or import SimOR
 
 
-def same(a, b):
-    return (a.marker == b.marker and a.t == b.t and a.valid == b.valid and a.reason == b.reason
+def same(a, b, shift=0.0):
+    """Same sample; ``shift``: the replay's clock minus the recording's (one clock: DESIGN.md)."""
+    return (a.marker == b.marker and abs(a.t + shift - b.t) < 1e-9 and a.valid == b.valid and a.reason == b.reason
             and a.latency_s == b.latency_s
             and (a.T is None and b.T is None or np.array_equal(a.T.matrix, b.T.matrix)))
 
@@ -50,10 +51,11 @@ def test_fast_replay_is_bit_identical(recorded):
     rp.start()
     out = rp.poll()
     assert rp.finished and rp.poll() == []
-    assert len(out) == len(live) and all(same(a, b) for a, b in zip(out, live))
-    # twice, the same
+    assert len(out) == len(live) and all(same(live_s, s, rp.shift_s) for live_s, s in zip(live, out))
+    first = rp.shift_s
+    # twice, the same (on the clock of the second start)
     rp.start()
-    assert all(same(a, b) for a, b in zip(rp.poll(), out))
+    assert all(same(a, b, rp.shift_s - first) for a, b in zip(out, rp.poll()))
     st = rp.stats()
     assert sum(c.invalid for c in st.markers.values()) == 2 * sum(not s.valid for s in live)   # two plays
 
@@ -71,7 +73,10 @@ def test_replay_at_1x_follows_the_clock(recorded, clock):
     assert len(got) == sum(1 for rx, _ in items if rx - rx0 <= 0.2 + 1e-12)
     clock.advance(10)
     got += rp.poll()
-    assert len(got) == len(live) and all(same(a, b) for a, b in zip(got, live))
+    assert len(got) == len(live) and all(same(a, b, rp.shift_s) for a, b in zip(live, got))
+    # on the replay's clock: the first recorded arrival is the replay's start
+    assert rp.shift_s == pytest.approx(clock() - 10.2 - rx0)
+    assert got[0].t <= clock() - 10.2 and got[0].t > clock() - 10.2 - 0.1
 
 
 def test_a_truncated_last_line_is_ignored_and_bad_files_are_refused(recorded, tmp_path):

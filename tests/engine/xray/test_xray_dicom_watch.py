@@ -21,10 +21,10 @@ def image(value):
     return a
 
 
-def test_growing_file_is_read_once_when_stable(watch_cfg, clock, tmp_path, dicom_file):
+def test_growing_file_is_read_once_when_stable(watch_cfg, xray_cfg, clock, tmp_path, dicom_file):
     folder = tmp_path / "export"
     data = dicom_file(tmp_path / "whole.dcm", image(700)).read_bytes()
-    src = DicomSource(watch_cfg, clock=clock)
+    src = DicomSource(xray_cfg(watch_cfg, latency_s=1.25), clock=clock)
     src.start()
     target = folder / "IMG0001"
     chunks = [data[:100], data[100:1000], data[1000:]]
@@ -43,7 +43,7 @@ def test_growing_file_is_read_once_when_stable(watch_cfg, clock, tmp_path, dicom
     got = src.poll()
     assert len(got) == 1
     np.testing.assert_array_equal(got[0].image, image(700))
-    assert got[0].t_exposure == pytest.approx(first_seen)
+    assert got[0].t_exposure == pytest.approx(first_seen - 1.25)   # first sight minus the export delay
     for _ in range(5):
         clock.advance(2.0)
         assert src.poll() == []

@@ -94,6 +94,7 @@ def test_round_trip_and_bad_messages(cfg, xray_cfg):
     huge = struct.pack(">H12s20sIIQQ", 1, b"IMAGE", b"XRay", 0, 0, 1 << 40, 0)      # oversize body
     srv = OneShotServer(payload + huge)
     src = IgtlImageSource("127.0.0.1", srv.port, c)
+    t_start = time.monotonic()
     src.start()
     try:
         assert wait_for(lambda: src.stats().rejected >= 3)
@@ -105,13 +106,15 @@ def test_round_trip_and_bad_messages(cfg, xray_cfg):
     first, second = imgs
     assert first.image.dtype == np.uint16 and first.image.shape == (40, 60)
     assert np.unravel_index(np.argmax(first.image), first.image.shape) == (5, 17)
-    assert first.t_exposure == pytest.approx(1_700_000_000.25, abs=1e-6)
+    # the sender's 2023 Unix time is mapped onto our monotonic clock (DESIGN.md "Time")
+    assert t_start <= first.t_exposure <= time.monotonic()
     assert first.warnings == [] and first.meta["device"] == "XRay"
     f = cfg.carm.sdd_mm / spacing
     np.testing.assert_allclose(first.K, [[f, 0, 29.5], [0, f, 19.5], [0, 0, 1]])
     assert second.image.dtype == np.float32 and second.image[30, 2] == 7.5
     assert second.meta["metadata"]["Modality"] == "XA"
-    assert second.t_exposure == pytest.approx(1_700_000_001.5, abs=1e-6)
+    assert first.t_exposure <= second.t_exposure <= time.monotonic()
+    assert src.clock_offset.offset_s == pytest.approx(time.monotonic() - 1_700_000_001.5, abs=5.0)
     assert src.skipped == 1
     st = src.stats()
     assert st.images == 2 and st.rejected == 3

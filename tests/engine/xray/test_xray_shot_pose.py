@@ -72,10 +72,13 @@ def test_patient_marker_stale_or_never_seen(states, cfg):
     assert any("no pose before the exposure" in r for r in sp.reasons)
 
 
-def test_latency_shifts_the_window(states, cfg):
+def test_the_window_ends_at_the_exposure_and_latency_is_applied_once_by_the_source(states, cfg):
     feed(states, cfg.markers.carm, 9.0, 10.5, lambda t: pose(0 if t < 9.91 else 5.0, 0, 1000))
     feed(states, cfg.markers.patient, 9.0, 10.5, lambda t: pose(0, 0, 900))
-    late = dataclasses.replace(cfg, xray=dataclasses.replace(cfg.xray, latency_s=0.3))
-    sp = shot_poses(states, 10.2, late)                 # window 9.7 .. 9.9: before the jump
+    sp = shot_poses(states, 9.9, cfg)                   # window 9.7 .. 9.9: before the jump
     assert not sp.moved and abs(sp.T_S_C.t[0]) < 1e-9
     assert shot_poses(states, 10.0, cfg).moved          # window 9.8 .. 10.0: the jump inside
+    # xray.latency_s is the DICOM source's business (exposure = first sight - latency):
+    # shot_poses takes t_exposure as given, whatever the setting
+    late = dataclasses.replace(cfg, xray=dataclasses.replace(cfg.xray, latency_s=0.3))
+    assert shot_poses(states, 10.0, late).moved

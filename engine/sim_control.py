@@ -1,0 +1,68 @@
+"""The demo's command API on the simulated OR: what the console's demo controls may ask for.
+
+The console never reaches into :class:`~engine.tracking.sim_or.SimOR`; its sliders and keys
+send these commands (any thread; the simulated OR locks its own state). The cannula is
+placed the way a surgeon describes it: the side, angles from the plan's entry (lateral and
+caudal, DESIGN.md's S2AI priors), an offset of the entry point on the dorsal surface, and
+the depth along the axis — the geometry is computed here, not in the widget.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Optional
+
+import numpy as np
+
+from engine.tracking.carm_kinematics import CArmJoints, CArmLimitError
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """``ok``; ``message`` says why not (e.g. a C-arm joint at its limit)."""
+
+    ok: bool
+    message: str = ""
+
+
+def cannula_direction(side: str, lateral_deg: float, caudal_deg: float) -> np.ndarray:
+    """Unit drilling direction in CT LPS for an S2AI cannula: ``lateral_deg`` toward the
+    side (LPS +x is the patient's left) from straight anterior (−y), ``caudal_deg`` toward
+    the feet (−z)."""
+    sgn = 1.0 if side == "left" else -1.0
+    lat, cau = np.deg2rad(lateral_deg), np.deg2rad(caudal_deg)
+    return np.array([sgn * np.sin(lat) * np.cos(cau), -np.cos(lat) * np.cos(cau), -np.sin(cau)])
+
+
+class SimControl:
+    """Commands for the simulated OR ``sim_or``; ``plans``: side -> {entry, target, ...} (CT mm)."""
+
+    def __init__(self, sim_or, plans: Optional[Mapping] = None):
+        self._sim = sim_or
+        self.plans = dict(plans or {})
+
+    def carm_joints(self) -> CArmJoints:
+        return self._sim.carm_joints()
+
+    def set_carm(self, **joints: float) -> CommandResult:
+        try:
+            self._sim.set_carm(**joints)
+        except CArmLimitError as exc:
+            return CommandResult(False, str(exc))
+        return CommandResult(True)
+
+    def place_cannula(self, side: str, lateral_deg: float, caudal_deg: float, entry_dx: float = 0.0,
+                      entry_dz: float = 0.0, depth: float = 0.0) -> CommandResult:
+        """Put the cannula tip ``depth`` mm along its axis from the side's planned entry
+        (shifted ``entry_dx`` laterally and ``entry_dz`` cranially), aimed by the angles."""
+        if side not in self.plans:
+            return CommandResult(False, f"no plan for the {side} side to place the cannula at")
+        d = cannula_direction(side, lateral_deg, caudal_deg)
+        sgn = 1.0 if side == "left" else -1.0
+        entry = np.asarray(self.plans[side]["entry"], float) + [sgn * entry_dx, 0.0, entry_dz]
+        self._sim.set_tool_pose(entry + depth * d, d, frame="pre")
+        return CommandResult(True)
+
+    def set_faults(self, **faults: bool) -> CommandResult:
+        self._sim.set_faults(**faults)
+        return CommandResult(True)

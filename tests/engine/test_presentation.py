@@ -1,0 +1,41 @@
+"""What the panels are handed: the frustum's corners, the display transform and edge labels (known answers)."""
+
+import numpy as np
+
+from engine.config import ImageTransform
+from engine.geometry import RigidTransform, intrinsics, look_at
+from engine.presentation import detector_corners, frustum, present
+
+
+def test_detector_corners_known_answer():
+    K = intrinsics(1000.0, 49.5, 49.5)           # 100 px, f = 1000 px
+    T = look_at([0, 0, 0], [0, 0, 1], up_hint=[0, -1, 0])   # source frame = CT frame
+    c = detector_corners(T, K, 100, 100, 1000.0)
+    # edges at u = -0.5 and 99.5: x = (u - 49.5) / 1000 * 1000 mm = -50 and +50
+    assert np.allclose(c, [[-50, -50, 1000], [50, -50, 1000], [50, 50, 1000], [-50, 50, 1000]])
+
+
+def test_frustum_of_a_source_moved_in_the_ct():
+    K = intrinsics(1000.0, 49.5, 49.5)
+    T = RigidTransform.from_rt(np.eye(3), [10.0, 20.0, 30.0])
+    f = frustum(T, K, 100, 100, 1020.0)
+    assert np.allclose(f.source, [10, 20, 30])
+    # at 1020 mm the half-width is 50 px * 1020 / 1000 = 51 mm
+    assert np.allclose(f.corners[0], [10 - 51, 20 - 51, 30 + 1020])
+    assert frustum(None, K, 100, 100, 1020.0) is None
+
+
+def test_present_flips_the_picture_and_moves_the_labels_with_it():
+    # an AP-like view: source anterior looking posterior (+y); this look_at puts image +u
+    # along LPS -x (the patient's right) and +v along +z
+    T = look_at([0, -600, 0], [0, 0, 0], up_hint=[0, 0, -1])
+    assert np.allclose(T.R[:, 0], [-1, 0, 0]) and np.allclose(T.R[:, 1], [0, 0, 1])
+    img = np.zeros((4, 6), np.uint8)
+    img[0, 0] = 255
+    p = present(img, T, intrinsics(100, 2.5, 1.5), ImageTransform(), 1000.0)
+    assert p.shown[0, 0] == 255 and p.labels["right"] == "R" and p.labels["left"] == "L"
+    assert p.labels["bottom"] == "S" and p.labels["top"] == "I"
+    flipped = present(img, T, intrinsics(100, 2.5, 1.5), ImageTransform(flip_horizontal=True), 1000.0)
+    assert flipped.shown[0, 5] == 255 and flipped.labels["right"] == "L" and flipped.labels["left"] == "R"
+    assert not flipped.shown.flags.writeable
+    assert present(img, None, intrinsics(100, 2.5, 1.5), ImageTransform(), 1000.0).labels is None
