@@ -67,28 +67,3 @@ def apply_to_points(uv, tf: ImageTransform, shape: tuple[int, int]) -> np.ndarra
     if tf.scale != 1.0:
         p = (p + 0.5) * tf.scale - 0.5
     return p
-
-
-def invert_points(uv, tf: ImageTransform, shape: tuple[int, int]) -> np.ndarray:
-    """Inverse of :func:`apply_to_points`: output pixels back to input pixels."""
-    p = np.array(uv, dtype=np.float64, ndmin=2).copy()
-    h, w = shape[:2]
-    if tf.crop is not None:
-        x, y, cw, ch = tf.crop
-        w, h = min(cw, w - x), min(ch, h - y)
-    if tf.scale != 1.0:
-        p = (p + 0.5) / tf.scale - 0.5
-    k = tf.rotate_deg // 90
-    dims = [(h, w)]
-    for _ in range(k):
-        dims.append((dims[-1][1], dims[-1][0]))
-    for i in range(k, 0, -1):
-        hh, ww = dims[i - 1]          # size before this rotation
-        p = np.column_stack([(ww - 1) - p[:, 1], p[:, 0]])
-    if tf.flip_vertical:
-        p[:, 1] = (h - 1) - p[:, 1]
-    if tf.flip_horizontal:
-        p[:, 0] = (w - 1) - p[:, 0]
-    if tf.crop is not None:
-        p += [tf.crop[0], tf.crop[1]]
-    return p

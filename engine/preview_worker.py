@@ -1,6 +1,6 @@
 """Latest-wins render worker: one slot, one thread; a newer request replaces one not started.
 
-The engine's fallback until ``engine/drr/scheduler.py`` provides its own. ``submit`` never
+The engine thread's preview worker (it decides coarse vs full quality itself). ``submit`` never
 blocks and never queues: the pending request is overwritten (counted in ``superseded``);
 ``cancel()`` drops it (the preview froze). Results go to ``on_done`` **on the worker
 thread**; the engine re-posts them to its own thread. Any thread may call submit/cancel.

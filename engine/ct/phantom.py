@@ -160,20 +160,13 @@ def _side(side) -> str:
 
 
 def view_direction(view: str, side: str | None = None) -> np.ndarray:
-    """Principal ray (source -> detector, LPS unit vector) of a standard S2AI view.
+    """Principal ray (source -> detector, LPS unit vector) of a standard view of the phantom
+    (``engine.views.view_direction`` with the phantom's inlet tilt ``INLET_TILT_DEG`` and its
+    ground-truth plan of ``side`` for the teardrop)."""
+    from engine.views import view_direction as generic
 
-    The source is on the patient's anterior side (a prone patient, tube under the table):
-    "ap" runs anterior -> posterior; "inlet" is tilted caudally by ``INLET_TILT_DEG``;
-    "teardrop" looks along ``side``'s corridor from the AIIS toward the posterior spines.
-    """
-    if view == "ap":
-        return np.array([0.0, 1.0, 0.0])
-    if view == "inlet":
-        t = np.radians(INLET_TILT_DEG)
-        return np.array([0.0, np.cos(t), -np.sin(t)])
-    if view == "teardrop":
-        return -corridor_direction(_side(side))
-    raise ValueError(f"view must be 'ap', 'inlet' or 'teardrop', not {view!r}")
+    plan = ground_truth_plans()[_side(side)] if view == "teardrop" else None
+    return generic(view, plan, inlet_tilt_deg=INLET_TILT_DEG)
 
 
 def view_target(view: str, side: str | None = None) -> np.ndarray:

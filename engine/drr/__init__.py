@@ -1,4 +1,4 @@
-"""DRR rendering: the projector (CPU kernel | torch), physics, display, noise, scheduler.
+"""DRR rendering: the projector (CPU kernel | torch), physics, display, noise.
 
 Public API (import from here):
 - :class:`View` — K, width, height, T_pre_source (validated; ``from_json``, ``scaled``).
@@ -7,9 +7,8 @@ Public API (import from here):
 - :class:`MaterialModel`, :class:`PolyModel` — physics settings and tables.
 - :class:`DisplaySettings`, :func:`to_display` — neglog image → 8-bit, fluoroscope look.
 - :class:`NoiseSettings`, :func:`add_noise` — quantum and electronic noise.
-- :class:`ProgressiveScheduler`, :class:`DrrRequest`, :class:`DrrFrame` — latest-wins
-  preview rendering (coarse while moving, full when still); ``projector_renderer`` and
-  ``pose_renderer`` adapt a Projector to it or to the engine thread's own worker.
+Live previews are scheduled by the engine thread (``engine.runtime``: coarse while moving,
+full quality at rest) on its latest-wins worker (``engine.preview_worker``).
 
 numba (the kernels) loads on the first render, torch only when its backend is chosen.
 """
@@ -18,11 +17,7 @@ from engine.drr.display import DisplaySettings, to_display
 from engine.drr.noise import NoiseSettings, add_noise
 from engine.drr.physics import MaterialModel, PolyModel
 from engine.drr.projector import DrrImage, Projector, projector_from_config
-from engine.drr.scheduler import (DrrFrame, DrrRequest, ProgressiveScheduler, pose_renderer,
-                                  projector_renderer)
 from engine.drr.view import View
 
-__all__ = ["DisplaySettings", "DrrFrame", "DrrImage", "DrrRequest", "MaterialModel",
-           "NoiseSettings", "PolyModel", "ProgressiveScheduler", "Projector", "View",
-           "add_noise", "pose_renderer", "projector_from_config", "projector_renderer",
-           "to_display"]
+__all__ = ["DisplaySettings", "DrrImage", "MaterialModel", "NoiseSettings", "PolyModel", "Projector",
+           "View", "add_noise", "projector_from_config", "to_display"]

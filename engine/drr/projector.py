@@ -16,7 +16,7 @@ spectrum — on the CPU by bilinear lookup in a table of the exact sum (error ~1
 torch by the exact sum.
 
 Threads: the CPU backend uses ``threads`` numba threads, set on each render for the
-calling thread. One thread at a time may call ``render`` (the scheduler's worker).
+calling thread. One thread at a time may call ``render`` (the preview worker, or a shot behind the stack's lock).
 """
 
 from __future__ import annotations

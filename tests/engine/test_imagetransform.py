@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from engine.config import ImageTransform
-from engine.imagetransform import apply_to_image, apply_to_points, invert_points, output_shape
+from engine.imagetransform import apply_to_image, apply_to_points, output_shape
 
 H, W = 30, 40
 
@@ -31,7 +31,6 @@ def test_a_marked_pixel_lands_where_its_coordinates_say(tf):
     assert len(rows) == 1
     pu, pv = apply_to_points([[u, v]], tf, (H, W))[0]
     assert (pu, pv) == (cols[0], rows[0])
-    assert np.allclose(invert_points([[pu, pv]], tf, (H, W)), [[u, v]])
 
 
 def test_rotation_90_is_counter_clockwise_as_displayed():

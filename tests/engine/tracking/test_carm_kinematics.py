@@ -9,7 +9,7 @@ import pytest
 from engine.geometry import project
 from engine.tracking.calibration_error import calibration_error_transform, isocenter_reprojection_error_mm
 from engine.tracking.carm_kinematics import CArmJoints, CArmKinematics, CArmLimitError
-from engine.tracking.carm_views import view_direction_pre
+from engine.views import view_direction
 from engine.tracking.sim_or import SimOR
 
 K = CArmKinematics()
@@ -94,24 +94,29 @@ def test_limits_are_enforced(cfg, clock):
 
 
 def test_standard_views_in_the_ct_frame():
-    ap = view_direction_pre("ap")
+    ap = view_direction("ap")
     assert np.allclose(ap, [0, 1, 0])                          # anterior -> posterior (prone, source below)
-    inlet = view_direction_pre("inlet")
+    inlet = view_direction("inlet")
     assert abs(angle(inlet, ap) - 25) < 1e-9 and inlet[2] < 0  # caudal
-    assert view_direction_pre("outlet", tilt_deg=20)[2] > 0
-    left, right = view_direction_pre("teardrop", "left"), view_direction_pre("teardrop", "right")
-    assert left[0] < 0 < right[0] and left[2] > 0              # medial component, cephalad
+    plan = {"entry": [40.0, 60.0, 10.0], "target": [100.0, -20.0, -30.0]}     # lateral, anterior, caudal
+    td = view_direction("teardrop", plan)
+    assert np.allclose(td, np.subtract(plan["entry"], plan["target"]) / np.linalg.norm(np.subtract(plan["entry"], plan["target"])))
+    assert td[0] < 0 and td[1] > 0 and td[2] > 0               # medial, posterior, cephalad
+    rotated = view_direction("ap", posterior_pre=[0, 0.8, 0.6], superior_pre=[0, -0.6, 0.8])
+    assert np.allclose(rotated, [0, 0.8, 0.6])                 # a pelvis scanned tilted
     with pytest.raises(ValueError):
-        view_direction_pre("teardrop")
+        view_direction("teardrop")
     with pytest.raises(ValueError):
-        view_direction_pre("lateral")
+        view_direction("lateral")
 
 
 def test_aim_carm_puts_the_principal_ray_through_the_ct_point(cfg, clock):
     sim = SimOR(cfg, clock=clock, ct_center_pre=(10.0, -20.0, 30.0))
     target = np.array([40.0, 0.0, 10.0])
+    plans = {"left": {"entry": [30.0, 50.0, 0.0], "target": [90.0, -10.0, -40.0]},
+             "right": {"entry": [-30.0, 50.0, 0.0], "target": [-90.0, -10.0, -40.0]}}
     for view, side in [("ap", None), ("inlet", None), ("teardrop", "left"), ("teardrop", "right")]:
-        d = view_direction_pre(view, side)
+        d = view_direction(view, plans.get(side))
         sim.aim_carm(d, target)
         T_pre_src = sim.T_S_Pre().inverse() @ sim.true_T_S_Source()
         assert angle(T_pre_src.R[:, 2], d) < 1e-6
@@ -151,4 +156,8 @@ def test_teardrop_view_looks_down_the_mean_pelvis_corridor(side):
     a, b = (np.array(p["position"]) for p in pts)
     aiis, post = (a, b) if a[1] < b[1] else (b, a)          # trust coordinates: AIIS is the anterior end
     corridor = post - aiis                                  # anterior -> posterior, like the beam
-    assert angle(view_direction_pre("teardrop", side), corridor) < 15.0
+    from engine.ct.phantom import view_direction as phantom_view
+
+    true_side = "left" if aiis[0] > 0 else "right"          # LPS +x is the patient's left
+    # the phantom's teardrop (along its ground-truth plan) looks down the real mean pelvis's corridor
+    assert angle(phantom_view("teardrop", true_side), corridor) < 15.0
