@@ -40,6 +40,7 @@ class SimControl:
     def __init__(self, sim_or, plans: Optional[Mapping] = None):
         self._sim = sim_or
         self.plans = dict(plans or {})
+        self._drilling = False
 
     def carm_joints(self) -> CArmJoints:
         return self._sim.carm_joints()
@@ -62,6 +63,16 @@ class SimControl:
         entry = np.asarray(self.plans[side]["entry"], float) + [sgn * entry_dx, 0.0, entry_dz]
         self._sim.set_tool_pose(entry + depth * d, d, frame="pre")
         return CommandResult(True)
+
+    def on_procedure_event(self, ev) -> None:
+        """The simulated OR follows the workflow's drilling (subscribed to the procedure):
+        the drill's channel starts at "Start drilling" and ends at "Drilling done", so later
+        shots show it (``engine.xray.instruments``). Any thread."""
+        drilling = getattr(ev, "drilling", None)
+        if drilling is None or drilling == self._drilling:
+            return
+        self._drilling = drilling
+        (self._sim.begin_drilling if drilling else self._sim.end_drilling)()
 
     def set_faults(self, **faults: bool) -> CommandResult:
         self._sim.set_faults(**faults)

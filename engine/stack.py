@@ -165,12 +165,14 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     if cfg.xray.source == "sim":
         base = make_drr_renderer(projector, cfg.xray.photons_per_pixel)
 
-        def shot_render(T, K, w, h, rng):
+        def shot_render(T, K, w, h, rng, scene=None):
             with lock:
-                return base(T, K, w, h, rng)
+                return base(T, K, w, h, rng, scene)
     xray = open_xray_source(cfg, clock=clock, sim_or=tracking if sim is not None else None, render=shot_render,
                             clock_offset=_shared_clock_offset(cfg, tracking))
     procedure = Procedure(cfg, session, xray, engine.states, registration=registration,
                           midline=midline_x(ct), clock=clock)
+    if sim is not None:
+        procedure.subscribe(sim.on_procedure_event)       # the simulated drill follows the workflow
     return Stack(cfg, ct, projector, tracking, engine, xray, session, procedure, registration, sim,
                  cfg.carm.K(cfg.drr.preview_px))

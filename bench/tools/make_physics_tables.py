@@ -36,6 +36,7 @@ K_LINES = ((57.98, 0.58), (59.32, 1.0), (67.24, 0.33))
 K_FRACTION_100 = 0.04
 FILTERS_MM = (("Al", 2.5, 2.699), ("Cu", 0.1, 8.96))
 KVPS = (60, 90, 120)
+PLA = {"H": 4 * 1.008 / 72.063, "C": 3 * 12.011 / 72.063, "O": 2 * 15.999 / 72.063}   # (C3H4O2)n
 
 
 def read_table(path: Path) -> dict[str, np.ndarray]:
@@ -59,6 +60,11 @@ def soft_tissue(t: dict[str, np.ndarray]) -> np.ndarray:
             z, a = TRACE[el]
             mu += w * (photo_al * (z / AL_Z) ** 4 * AL_A / a + scatter_per_za * z / a)
     return mu
+
+
+def pla(t: dict[str, np.ndarray]) -> np.ndarray:
+    """Polylactic acid (a 3D-printed cannula) by the mixture rule."""
+    return sum(w * t[el] for el, w in PLA.items())
 
 
 def spectra(t: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[int, np.ndarray]]:
@@ -94,13 +100,16 @@ def main() -> None:
             "# soft_tissue: ICRU-44 soft tissue COMPUTED by the mixture rule from the transcribed\n"
             "#   elemental values (trace elements estimated) by bench/tools/make_physics_tables.py;\n"
             "#   expected within ~1 % of NIST's own table above 20 keV, ~2 % at 10-20 keV.\n"
+            "# iron: TRANSCRIBED (the simulated steel K-wire / drill bit); pla: polylactic acid\n"
+            "#   (C3H4O2)n, a 3D-printed cannula, COMPUTED by the mixture rule from H, C, O.\n"
             "# Generated file: edit nist_transcribed.csv or the script, then rerun the script.\n")
         w = csv.writer(f)
-        w.writerow(["energy_kev", "air", "soft_tissue", "bone", "water", "aluminium", "copper"])
+        w.writerow(["energy_kev", "air", "soft_tissue", "bone", "water", "aluminium", "copper", "iron", "pla"])
+        plastic = pla(t)
         for i, e in enumerate(t["energy_kev"]):
             w.writerow([f"{e:g}", f"{t['air'][i]:.4g}", f"{soft[i]:.4g}",
                         f"{t['bone_cortical_icru44'][i]:.4g}", f"{t['water'][i]:.4g}",
-                        f"{t['Al'][i]:.4g}", f"{t['Cu'][i]:.4g}"])
+                        f"{t['Al'][i]:.4g}", f"{t['Cu'][i]:.4g}", f"{t['Fe'][i]:.4g}", f"{plastic[i]:.4g}"])
     e, sp = spectra(t)
     with (PHYS / "spectra.csv").open("w", newline="") as f:
         f.write(

@@ -84,6 +84,8 @@ class SimOR(TrackingSource):
         self._k = 0
         self._pending: list[tuple[float, int, str, RigidTransform | None, float]] = []
         self._T_S_T = RigidTransform.identity()
+        self._drill_start: np.ndarray | None = None
+        self._channels: tuple = ()                 # drilled: ((start, end) CT mm, ...)
         self.set_tool_pose(c + [0.0, 200.0, 0.0], [0.0, -1.0, 0.0])   # 200 mm above the back, pointing down
 
     # -- TrackingSource ------------------------------------------------------------------
@@ -267,3 +269,36 @@ class SimOR(TrackingSource):
     def T_S_T(self) -> RigidTransform:
         with self._lock:
             return self._T_S_T
+
+    # -- instruments in the beam (for the simulated C-arm) ---------------------------------
+    def true_tool_in_ct(self) -> tuple[np.ndarray, np.ndarray]:
+        """The cannula's true tip and unit drilling axis in the CT frame (LPS mm)."""
+        with self._lock:
+            T = self.T_S_Pre().inverse() @ self._T_S_T
+            return T @ self.tool_tip, T.apply_vector(self.tool_axis)
+
+    def begin_drilling(self) -> None:
+        """The surgeon starts drilling: the channel starts at the tip's true position now."""
+        with self._lock:
+            self._drill_start = self.true_tool_in_ct()[0]
+
+    def end_drilling(self) -> None:
+        """Drilling done: the channel runs from where it started to the tip's true position now."""
+        with self._lock:
+            start = self._drill_start
+            if start is not None:
+                tip = self.true_tool_in_ct()[0]
+                if np.linalg.norm(tip - start) > 1.0:
+                    self._channels = self._channels + ((tuple(start), tuple(tip)),)
+                self._drill_start = None
+
+    def instrument_scene(self):
+        """What is in the beam besides the patient, at its true pose: the cannula with its
+        K-wire, and the channels drilled so far (``engine.xray.instruments``)."""
+        from engine.xray.instruments import WIRE_DIAMETER_MM, Channel, InstrumentScene, tool_rods
+
+        with self._lock:
+            tip, axis = self.true_tool_in_ct()
+            rods = tool_rods(tip, axis) if self.markers[2] not in self._hidden else ()
+            channels = tuple(Channel(a, b, WIRE_DIAMETER_MM / 2) for a, b in self._channels)
+            return InstrumentScene(rods, channels)

@@ -13,9 +13,11 @@ detector-frame image is flipped/rotated by that step's inverse ("what the C-arm 
 then, as for every source, the step itself is applied. The config allows no crop or scale
 for ``sim``.
 
-Renderer: ``render(T_pre_source, K, width, height, rng) -> (H, W) float`` of −ln(I/I0)
-(noise included; ``rng`` seeds it). :func:`make_drr_renderer` builds one from an
-``engine.drr.Projector`` (polychromatic + quantum noise). Each shot's noise is seeded by
+Renderer: ``render(T_pre_source, K, width, height, rng, scene) -> (H, W) float`` of
+−ln(I/I0) (noise included; ``rng`` seeds it; ``scene`` the instruments in the beam at their
+true poses, ``SimOR.instrument_scene()``: the cannula, the K-wire, drilled channels).
+:func:`make_drr_renderer` builds one from an ``engine.drr.Projector`` (polychromatic,
+instruments by ``engine.xray.instruments``, quantum noise). Each shot's noise is seeded by
 (``seed``, shot number): reproducible. Thread: the owner (the procedure thread) calls ``shoot``.
 """
 
@@ -40,18 +42,23 @@ def true_T_pre_source(sim_or) -> RigidTransform:
     return T_S_Pre.inverse() @ sim_or.true_T_S_Source()
 
 
-def make_drr_renderer(projector, photons_per_pixel: float, electronic_sigma: float = 3.0,
-                      mode: str = "poly") -> Renderer:
-    """A renderer on an ``engine.drr.Projector``: its ``poly`` mode (default) plus Poisson
-    quantum noise at ``photons_per_pixel`` and Gaussian read noise (``engine.drr.noise``)."""
+def make_drr_renderer(projector, photons_per_pixel: float, electronic_sigma: float = 3.0) -> Renderer:
+    """A renderer on an ``engine.drr.Projector``: its polychromatic mode with the scene's
+    instruments, plus Poisson quantum noise at ``photons_per_pixel`` and Gaussian read
+    noise (``engine.drr.noise``)."""
     from engine.drr import NoiseSettings, View, add_noise
+    from engine.xray.instruments import add_instruments
 
     noise = NoiseSettings(photons_per_pixel=photons_per_pixel, electronic_sigma=electronic_sigma)
 
     def render(T_pre_source: RigidTransform, K, width: int, height: int,
-               rng: np.random.Generator) -> np.ndarray:
+               rng: np.random.Generator, scene=None) -> np.ndarray:
         view = View.create(K, width, height, T_pre_source)
-        raw = projector.render(view, mode=mode).raw
+        img = projector.render(view, mode="poly")
+        raw = img.raw
+        if scene is not None and not scene.empty:
+            raw = add_instruments(raw, img.paths_g_cm2, T_pre_source, K, scene, projector.poly,
+                                  projector.volume, projector.materials)
         return add_noise(raw, noise, rng)
 
     return render
@@ -104,7 +111,8 @@ class SimCArm(XRaySource):
         T = true_T_pre_source(self.sim_or)
         K = cfg.carm.K(n)
         rng = np.random.default_rng([self.seed, self._shots, 0x5C4A])
-        raw = np.asarray(self.render(T, K, n, n, rng), dtype=np.float32)
+        scene = self.sim_or.instrument_scene() if hasattr(self.sim_or, "instrument_scene") else None
+        raw = np.asarray(self.render(T, K, n, n, rng, scene), dtype=np.float32)
         if raw.shape != (n, n):
             raise XRaySourceError(self.name, f"renderer returned shape {raw.shape}, not {(n, n)}")
         raw = np.where(np.isfinite(raw), raw, 0.0).astype(np.float32)

@@ -20,8 +20,9 @@ class RecordingRenderer:
     def __init__(self):
         self.calls = []
 
-    def __call__(self, T_pre_source, K, width, height, rng):
+    def __call__(self, T_pre_source, K, width, height, rng, scene=None):
         self.calls.append((T_pre_source, np.array(K), width, height))
+        self.scenes = getattr(self, "scenes", []) + [scene]
         return 1.0 + 0.1 * rng.standard_normal((height, width))
 
 
@@ -97,7 +98,7 @@ def test_needs_start_and_a_sane_renderer(sim_cfg, sim_or, xray_cfg):
     carm = SimCArm(sim_cfg, sim_or, RecordingRenderer())
     with pytest.raises(XRaySourceError, match="not started"):
         carm.shoot()
-    bad = SimCArm(sim_cfg, sim_or, lambda T, K, w, h, rng: np.zeros((3, 3)))
+    bad = SimCArm(sim_cfg, sim_or, lambda T, K, w, h, rng, scene=None: np.zeros((3, 3)))
     bad.start()
     with pytest.raises(XRaySourceError, match="shape"):
         bad.shoot()
