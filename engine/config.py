@@ -234,6 +234,10 @@ class CTConfig:
     cache_folder: str = "~/.cache/xguidear"
     phantom_voxel_mm: Annotated[float, Range(0.5, 4.0)] = 1.0
     nrrd_space: Optional[Literal["LPS", "RAS", "LAS"]] = None
+    # true: load a volume that fails the CT plausibility rules (engine/ct/plausibility.py),
+    # e.g. a synthetic CT from MR or a cropped research volume; NaN, bad geometry and
+    # truncated files are refused regardless.
+    allow_non_ct: bool = False
 
 
 @dataclass(frozen=True)
@@ -341,15 +345,49 @@ def parse_config(data, file="<config>") -> Config:
     return parse_section(data, Config, "", file)
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, but a key given twice in one mapping is an error: plain YAML
+    keeps the last silently, so a pasted second ``carm:`` block would win unseen."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                duplicate = key in seen
+            except TypeError:            # unhashable: the base class reports it
+                continue
+            if duplicate:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping", node.start_mark,
+                    f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def _check_input_files(cfg: Config, file) -> None:
+    """Inputs the config names must exist now (outputs and watched folders may not yet)."""
+    if cfg.ct.path != "phantom" and not cfg.resolve(cfg.ct.path).exists():
+        raise ConfigError(file, "ct.path", f"not found: {cfg.resolve(cfg.ct.path)}")
+    src = cfg.tracking.source
+    if src.startswith("replay:") and not cfg.resolve(src[len("replay:"):]).is_file():
+        raise ConfigError(file, "tracking.source", f"recording not found: "
+                                                   f"{cfg.resolve(src[len('replay:'):])}")
+
+
 def load_config(path) -> Config:
-    """Read and validate a YAML config file. Raises ConfigError with file, key and reason."""
+    """Read and validate a YAML config file. Raises ConfigError with file, key and reason:
+    YAML syntax, a duplicate key, an unknown key, a wrong type or range, or an input file
+    it names (``ct.path``, a ``replay:`` recording) that does not exist."""
     p = Path(path)
     try:
         raw = p.read_bytes()
     except OSError as exc:
         raise ConfigError(p, "", f"cannot read ({exc.strerror or exc})") from None
     try:
-        data = yaml.safe_load(raw.decode("utf-8"))
+        data = yaml.load(raw.decode("utf-8"), Loader=_UniqueKeyLoader)
     except UnicodeDecodeError:
         raise ConfigError(p, "", "not UTF-8 text") from None
     except yaml.YAMLError as exc:
@@ -361,6 +399,7 @@ def load_config(path) -> Config:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(p, "", "top level must be a mapping of sections")
-    cfg = parse_config(data, p)
-    return dataclasses.replace(cfg, source_path=str(p), sha256=hashlib.sha256(raw).hexdigest(),
-                               base_dir=str(p.resolve().parent))
+    cfg = dataclasses.replace(parse_config(data, p), source_path=str(p),
+                              sha256=hashlib.sha256(raw).hexdigest(), base_dir=str(p.resolve().parent))
+    _check_input_files(cfg, p)
+    return cfg

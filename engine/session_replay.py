@@ -37,7 +37,21 @@ def read_header(folder: Path) -> dict:
         raise SessionError(folder, f"{SESSION_FILE} unreadable ({exc})") from None
     if not isinstance(header, dict) or header.get("schema") != SCHEMA:
         raise SessionError(folder, f"{SESSION_FILE} is not a session header ({SCHEMA})")
+    _check_workflow_settings(folder, header.get("workflow", {}))
     return header
+
+
+def _check_workflow_settings(folder: Path, wf) -> None:
+    """The header's ``workflow`` settings, which the replay builds its Workflow from."""
+    where = f"{SESSION_FILE}: workflow"
+    if not isinstance(wf, dict):
+        raise SessionError(folder, f"{where} must be an object, got {type(wf).__name__}")
+    exp = wf.get("exposure_s", 0.1)
+    if isinstance(exp, bool) or not isinstance(exp, (int, float)) or not 0 < exp < 1e4:
+        raise SessionError(folder, f"{where}.exposure_s must be a positive number of seconds, "
+                                   f"got {exp!r}")
+    if not isinstance(wf.get("share_bilateral_views", True), bool):
+        raise SessionError(folder, f"{where}.share_bilateral_views must be true or false")
 
 
 class RecordedSession:

@@ -9,10 +9,12 @@ threads, kVp, thresholds, polarity) come from the config when main.py passed one
 
 from __future__ import annotations
 
-import os
 import sys
+from pathlib import Path
 
 from engine.cli import UsageError, int_at_least, seed
+from engine.ct.io_common import one_line
+from engine.staged_files import OutputPathError, StagedFiles, check_target
 
 
 def add_arguments(p) -> None:
@@ -53,9 +55,24 @@ def _settings(args) -> dict:
                 bone_dark=(not args.bone_bright) and getattr(drr, "bone_dark", True))
 
 
-def run(args) -> int:
-    from pathlib import Path
+def _check_outputs(args) -> Path:
+    """Refuse, before any work, outputs that cannot be written (wrong suffix, no folder)."""
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise UsageError(f"--out must be a .png file, got {out.name}")
+    if args.raw and Path(args.raw).suffix.lower() != ".npy":
+        raise UsageError(f"--raw must be a .npy file, got {Path(args.raw).name}")
+    if args.raw and Path(args.raw).resolve() == out.resolve():
+        raise UsageError("--raw and --out name the same file")
+    try:
+        for p, what in [(out, "--out")] + ([(args.raw, "--raw")] if args.raw else []):
+            check_target(p, what)
+    except OutputPathError as exc:
+        raise UsageError(str(exc)) from None
+    return out
 
+
+def run(args) -> int:
     import numpy as np
 
     from engine.drr.view import View
@@ -63,25 +80,21 @@ def run(args) -> int:
     s = _settings(args)
     if not (np.isfinite(s["step_mm"]) and 0.01 <= s["step_mm"] <= 50):
         raise UsageError(f"--step must be between 0.01 and 50 mm, got {s['step_mm']}")
-    out = Path(args.out)
-    if out.suffix.lower() != ".png":
-        raise UsageError(f"--out must be a .png file, got {out.name}")
-    for p in [out] + ([Path(args.raw)] if args.raw else []):
-        if not p.parent.exists():
-            raise UsageError(f"folder does not exist: {p.parent}")
-    if args.raw and Path(args.raw).suffix.lower() != ".npy":
-        raise UsageError(f"--raw must be a .npy file, got {Path(args.raw).name}")
+    out = _check_outputs(args)
     view_path = Path(args.view)
     if not view_path.is_file():
-        raise UsageError(f"view file not found: {view_path}")
+        raise UsageError(f"view file not found: {view_path}" if not view_path.exists()
+                         else f"view file is not a file: {view_path}")
     try:
         view = View.from_json(view_path)          # GeometryError on bad content
     except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"cannot read {view_path}: {exc}") from None
+        raise UsageError(f"cannot read {view_path}: {one_line(exc)}") from None
 
     from engine.ct.io import load_ct
 
-    volume = load_ct(args.ct)                     # CTLoadError on a bad CT
+    cfg_ct = getattr(getattr(args, "cfg", None), "ct", None)
+    volume = load_ct(args.ct, nrrd_space=getattr(cfg_ct, "nrrd_space", None),
+                     allow_non_ct=getattr(cfg_ct, "allow_non_ct", False))   # CTLoadError on a bad CT
 
     import cv2
 
@@ -110,12 +123,17 @@ def run(args) -> int:
     if args.noise:
         shown = add_noise(img.raw, NoiseSettings(), np.random.default_rng(args.seed))
     png = to_display(shown, DisplaySettings(bone_dark=s["bone_dark"]))
-    if not cv2.imwrite(str(out), png):
-        raise UsageError(f"cannot write {out}")
-    os.chmod(out, 0o600)                 # derived from a patient's CT: owner-only, as sessions are
-    if args.raw:
-        np.save(args.raw, img.raw.astype(np.float32))
-        os.chmod(args.raw if str(args.raw).endswith(".npy") else f"{args.raw}.npy", 0o600)
+    # Derived from a patient's CT: owner-only, as sessions are; both files or neither.
+    try:
+        with StagedFiles(mode=0o600) as staged:
+            if not cv2.imwrite(str(staged.temp(out)), png):
+                raise OSError("the PNG encoder failed")
+            if args.raw:
+                np.save(staged.temp(args.raw), img.raw.astype(np.float32))
+            staged.commit()
+    except OSError as exc:
+        raise UsageError(f"cannot write {out}{' / ' + str(args.raw) if args.raw else ''} "
+                         f"({exc.strerror or exc})") from None
     if args.repeat > 1:
         sys.stderr.write(f"{args.repeat} renders ({img.backend}): median "
                          f"{float(np.median(times)):.1f} ms, first {times[0]:.1f} ms\n")

@@ -23,13 +23,20 @@ def run(args) -> int:
     if not out.name.endswith((".nii.gz", ".nii")):
         raise UsageError(f"--out must end with .nii.gz or .nii, got {out.name}")
     voxel = args.voxel if args.voxel is not None else args.cfg.ct.phantom_voxel_mm
-    if not 0.5 <= voxel <= 4.0:
+    if not 0.5 <= voxel <= 4.0:           # NaN fails this too
         raise UsageError(f"--voxel must be within 0.5..4 mm, got {voxel}")
-    if not out.parent.exists():
-        raise UsageError(f"folder does not exist: {out.parent}")
-    from engine.ct.phantom import write_phantom
+    from engine.ct.phantom import phantom_paths, write_phantom
+    from engine.staged_files import OutputPathError, check_target
 
-    paths = write_phantom(out, voxel_mm=voxel)
+    try:
+        for p in phantom_paths(out).values():       # all four refused up front, before building
+            check_target(p, "--out")
+    except OutputPathError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        paths = write_phantom(out, voxel_mm=voxel)
+    except OSError as exc:
+        raise UsageError(f"cannot write the phantom to {out.parent} ({exc.strerror or exc})") from None
     if args.json:
         json.dump({"schema": "phantom/1", "files": {k: str(v) for k, v in paths.items()}}, sys.stdout)
         sys.stdout.write("\n")

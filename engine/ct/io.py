@@ -10,8 +10,11 @@ What callers must know:
   "n_slices", "skipped_files" and, when present, ``meta["patient"]`` (name, id), which
   must never be logged (its repr is redacted).
 - Every refusal is ``CTLoadError(path, reason)`` with a one-line reason: missing file,
-  unknown extension, unreadable/truncated file, wrong dimensionality, not a CT (see
-  ``io_common.check_hu`` for the heuristic), a sheared grid (no resampling yet).
+  unknown extension, unreadable/truncated file, a header declaring more data than the file
+  holds (refused before anything is allocated: ``io_size``), wrong dimensionality, NaN,
+  implausible spacing, not a CT (the documented rules of ``plausibility``; config
+  ``ct.allow_non_ct: true`` lifts the CT-plausibility tier for research data), a sheared
+  grid (no resampling yet).
 """
 
 from __future__ import annotations
@@ -50,20 +53,22 @@ def detect_format(path) -> str:
                             ".nii, .nii.gz, .nrrd, .nhdr or a DICOM series folder)")
 
 
-def load_ct(path, nrrd_space: str | None = None) -> Volume:
+def load_ct(path, nrrd_space: str | None = None, allow_non_ct: bool = False) -> Volume:
     """Read the CT at ``path`` (file or DICOM folder) as HU + voxel -> LPS mm affine.
 
     ``nrrd_space`` ("LPS", "RAS", "LAS" or the full NRRD names) is used only for an NRRD
-    file that has no ``space`` field of its own. Any thread may call this; it does I/O.
+    file that has no ``space`` field of its own. ``allow_non_ct`` (config
+    ``ct.allow_non_ct``) skips the CT plausibility rules, never the safety ones
+    (``engine.ct.plausibility``). Any thread may call this; it does I/O.
     """
     path = Path(path)
     fmt = detect_format(path)
     if fmt == "nifti":
-        vol = load_nifti(path)
+        vol = load_nifti(path, allow_non_ct=allow_non_ct)
     elif fmt == "nrrd":
-        vol = load_nrrd(path, nrrd_space=nrrd_space)
+        vol = load_nrrd(path, nrrd_space=nrrd_space, allow_non_ct=allow_non_ct)
     else:
-        vol = load_dicom_series(path)
+        vol = load_dicom_series(path, allow_non_ct=allow_non_ct)
     # Never log meta["patient"]; shape and spacing are all a log needs.
     log.info("loaded CT (%s): shape %s, spacing %s mm, dtype %s", fmt, vol.shape,
              ", ".join(f"{s:.3g}" for s in vol.spacing), vol.hu.dtype)

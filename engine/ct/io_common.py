@@ -1,4 +1,5 @@
-"""Checks shared by the CT loaders: library-error translation, HU plausibility, dtype, shear.
+"""Helpers shared by the CT loaders: library-error translation, dimensionality, dtype, and
+building the Volume (shear and spacing refused). The sample rules live in ``plausibility``.
 
 Every function here raises ``CTLoadError(path, reason)`` with a one-line reason; none logs.
 """
@@ -10,17 +11,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from engine.ct.plausibility import check_spacing
 from engine.ct.volume import SHEAR_TOL, CTLoadError, Volume
-
-# Plausible HU range. The low end admits scanner padding (e.g. -3024 = raw -2000 with
-# intercept -1024, written outside the reconstruction circle); the high end admits
-# extended-scale metal (up to ~30000). Anything beyond is not HU.
-HU_MIN = -4096.0
-HU_MAX = 40000.0
-# A non-negative integer volume with this few distinct values looks like a label map.
-LABEL_MAX_VALUES = 16
-LABEL_MAX = 255
-_LABEL_SAMPLE = 1_000_000  # voxels inspected for the distinct-value count
 
 # RAS <-> LPS: flip x and y (the same matrix both ways).
 RAS_TO_LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -63,35 +55,6 @@ def squeeze_to_3d(path, data: np.ndarray) -> np.ndarray:
     return data
 
 
-def check_hu(path, data: np.ndarray) -> None:
-    """Refuse samples that cannot be Hounsfield units.
-
-    Heuristic (conservative, so real CTs pass): numeric real dtype; all finite; not all
-    equal; within [HU_MIN, HU_MAX]; not all in [0, 1] (a mask or probability map); not a
-    non-negative integer volume <= 255 with <= 16 distinct values (a label map).
-    """
-    if data.dtype.kind not in "iuf":
-        raise CTLoadError(path, f"not a CT: samples of type {data.dtype} are not numeric HU")
-    if data.dtype.kind == "f" and not np.all(np.isfinite(data)):
-        raise CTLoadError(path, "not a CT: samples contain NaN or infinity")
-    lo, hi = float(data.min()), float(data.max())
-    if lo == hi:
-        raise CTLoadError(path, f"not a CT: every voxel has the same value ({lo:g})")
-    if lo < HU_MIN or hi > HU_MAX:
-        raise CTLoadError(path, f"not a CT: values {lo:g}..{hi:g} lie outside the plausible "
-                                f"HU range {HU_MIN:g}..{HU_MAX:g}")
-    if lo >= 0.0 and hi <= 1.0:
-        raise CTLoadError(path, "not a CT: all values in [0, 1] (a mask or probability map?)")
-    if lo >= 0.0 and hi <= LABEL_MAX:
-        flat = data.reshape(-1)
-        sample = flat[:: max(1, flat.size // _LABEL_SAMPLE)]
-        if np.array_equal(sample, np.round(sample)):
-            n = np.unique(sample).size
-            if n <= LABEL_MAX_VALUES:
-                raise CTLoadError(path, f"not a CT: {n} distinct non-negative integer values "
-                                        "(a label map?)")
-
-
 def to_hu_dtype(data: np.ndarray) -> np.ndarray:
     """int16 when every sample is an integer in int16 range, float32 otherwise."""
     info = np.iinfo(np.int16)
@@ -110,7 +73,11 @@ def axes_off_orthogonal_deg(volume: Volume) -> float:
 
 
 def make_volume(path, hu: np.ndarray, affine: np.ndarray, meta: dict) -> Volume:
-    """Build the Volume, refusing a sheared voxel grid (resampling is not supported yet)."""
+    """Build the Volume, refusing implausible spacing and a sheared voxel grid (resampling
+    is not supported yet)."""
+    affine = np.asarray(affine, dtype=np.float64)
+    if affine.shape == (4, 4) and np.all(np.isfinite(affine)):
+        check_spacing(path, np.linalg.norm(affine[:3, :3], axis=0))
     try:
         vol = Volume(hu=hu, affine=affine, meta=meta)
     except ValueError as exc:  # singular or non-finite geometry from the file

@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.ct.io_common import check_hu, make_volume, to_hu_dtype, translating
+from engine.ct.io_common import make_volume, to_hu_dtype, translating
+from engine.ct.io_size import check_voxel_count
+from engine.ct.plausibility import Stored, check_ct, check_modality
 from engine.ct.volume import SHEAR_TOL, CTLoadError, PatientIdentity, Volume
 
 ORIENT_TOL = 1e-4       # IOP components: equal across slices, unit and orthogonal
@@ -54,6 +56,11 @@ class _Slice:
     cols: int | None
     frames: int
     samples: int
+    bits: int | None
+    pixel_bytes: int | None      # PixelData's declared length; None: absent or encapsulated
+    pixel_tell: int | None       # file offset where that value starts
+    has_pixels: bool
+    compressed: bool
     patient: dict
 
 
@@ -77,6 +84,11 @@ def _header(ds, f: Path) -> _Slice:
                                                         ("id", "PatientID"))
                if ds.get(attr) not in (None, "")}
     uid = ds.get("SeriesInstanceUID")
+    raw = ds.get_item(0x7FE00010, keep_deferred=True)     # PixelData, not read (deferred)
+    length = getattr(raw, "length", None)
+    defined = raw is not None and length is not None and length != 0xFFFFFFFF
+    tell = getattr(raw, "value_tell", None)
+    syntax = getattr(ds.file_meta, "TransferSyntaxUID", None)
     return _Slice(file=f, series_uid=str(uid) if uid else None,
                   modality=str(ds.get("Modality") or "") or None,
                   description=str(ds.get("SeriesDescription") or "").strip(),
@@ -84,7 +96,10 @@ def _header(ds, f: Path) -> _Slice:
                   position=_vec(ds, "ImagePositionPatient", 3),
                   spacing=_vec(ds, "PixelSpacing", 2), rows=num("Rows"), cols=num("Columns"),
                   frames=num("NumberOfFrames", 1), samples=num("SamplesPerPixel", 1),
-                  patient=patient)
+                  bits=num("BitsAllocated"), pixel_bytes=length if defined else None,
+                  pixel_tell=tell if defined else None,
+                  has_pixels=raw is not None,
+                  compressed=bool(syntax is not None and syntax.is_compressed), patient=patient)
 
 
 def _scan(folder: Path) -> tuple[dict[str, list[_Slice]], int]:
@@ -98,7 +113,9 @@ def _scan(folder: Path) -> tuple[dict[str, list[_Slice]], int]:
             skipped += 1
             continue
         with translating(folder, f"corrupt or truncated DICOM file {f.name}"):
-            ds = pydicom.dcmread(f, stop_before_pixels=True)
+            # Large values (the pixels) are deferred: their declared lengths are checked
+            # against the file before any pixel buffer exists.
+            ds = pydicom.dcmread(f, defer_size=4096)
             sop = str(getattr(ds.file_meta, "MediaStorageSOPClassUID", ""))
             if sop == _DICOMDIR_UID or f.name.upper() == "DICOMDIR":
                 skipped += 1
@@ -117,11 +134,27 @@ def _describe(uid: str, slices: list[_Slice]) -> str:
     return f"{uid} ({s.modality or '?'}, {len(slices)} files{desc})"
 
 
-def _check_slices(folder: Path, slices: list[_Slice]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _check_pixel_size(folder: Path, s: _Slice) -> None:
+    """The slice's declared pixels (rows x cols x bits) against the PixelData it holds."""
+    if not s.has_pixels:
+        raise CTLoadError(folder, f"missing pixel data in {s.file.name} (truncated file?)")
+    if s.compressed or s.pixel_bytes is None or s.bits is None:
+        return                      # encapsulated: the decoder checks the decoded size
+    declared = s.rows * s.cols * s.samples * s.frames * ((s.bits + 7) // 8)
+    room = s.file.stat().st_size - s.pixel_tell if s.pixel_tell is not None else s.pixel_bytes
+    held = max(0, min(s.pixel_bytes, room))
+    if held < declared:
+        raise CTLoadError(folder, f"{s.file.name}: header declares {declared} bytes of pixels "
+                                  f"({s.rows} x {s.cols} x {s.bits} bit) but the file holds "
+                                  f"{held}: truncated file or a corrupt header")
+
+
+def _check_slices(folder: Path, slices: list[_Slice],
+                  allow_non_ct: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Common IOP (6,) and PixelSpacing (2,), and each slice's position (n, 3); refuse mismatch."""
     for s in slices:
-        if s.modality and s.modality.upper() != "CT":
-            raise CTLoadError(folder, f"not a CT: Modality is {s.modality} ({s.file.name})")
+        if not allow_non_ct:
+            check_modality(folder, s.modality, s.file.name)
         missing = [name for name, v in (("ImagePositionPatient", s.position),
                                         ("ImageOrientationPatient", s.iop),
                                         ("PixelSpacing", s.spacing), ("Rows", s.rows),
@@ -136,6 +169,7 @@ def _check_slices(folder: Path, slices: list[_Slice]) -> tuple[np.ndarray, np.nd
                                       "supported yet")
         if s.samples != 1:
             raise CTLoadError(folder, f"not a CT: {s.file.name} has colour pixels")
+        _check_pixel_size(folder, s)
     iop = np.array([s.iop for s in slices])
     spacing = np.array([s.spacing for s in slices])
     shapes = {(s.rows, s.cols) for s in slices}
@@ -198,11 +232,14 @@ def _number(ds, attr: str, default: float) -> float:
     return default if value is None or value == "" else float(value)
 
 
-def _read_pixels(folder: Path, files: list[Path], rows: int, cols: int) -> np.ndarray:
-    """HU (cols, rows, n) float32: RescaleSlope / RescaleIntercept applied per slice."""
+def _read_pixels(folder: Path, files: list[Path], rows: int, cols: int) -> tuple[np.ndarray, Stored]:
+    """HU (cols, rows, n) float32: RescaleSlope / RescaleIntercept applied per slice; and how
+    the samples were stored (dtype, whether any slice was rescaled)."""
     import pydicom
 
+    check_voxel_count(folder, (cols, rows, len(files)))
     hu = np.empty((cols, rows, len(files)), dtype=np.float32)
+    dtype, rescaled = None, False
     for k, f in enumerate(files):
         with translating(folder, f"corrupt or truncated DICOM file {f.name}"):
             ds = pydicom.dcmread(f)
@@ -215,11 +252,14 @@ def _read_pixels(folder: Path, files: list[Path], rows: int, cols: int) -> np.nd
             raise CTLoadError(folder, f"pixel data of {f.name} has shape {px.shape}, "
                                       f"header says {(rows, cols)}")
         hu[:, :, k] = (px.astype(np.float64) * slope + inter).T
-    return hu
+        dtype = px.dtype if dtype is None else np.promote_types(dtype, px.dtype)
+        rescaled = rescaled or (slope, inter) != (1.0, 0.0)
+    return hu, Stored(np.dtype(dtype), rescaled=rescaled)
 
 
-def load_dicom_series(folder: Path) -> Volume:
-    """Read the single CT series in ``folder`` into a Volume (HU, voxel -> LPS mm)."""
+def load_dicom_series(folder: Path, allow_non_ct: bool = False) -> Volume:
+    """Read the single CT series in ``folder`` into a Volume (HU, voxel -> LPS mm);
+    ``allow_non_ct`` skips the CT plausibility rules (Modality included), never the others."""
     series, skipped = _scan(folder)
     if not series:
         raise CTLoadError(folder, f"no DICOM files in folder ({skipped} other files skipped)")
@@ -229,11 +269,12 @@ def load_dicom_series(folder: Path) -> Volume:
         raise CTLoadError(folder, f"{len(series)} DICOM series in one folder, need exactly one: "
                                   f"{listed}{more}")
     uid, slices = next(iter(series.items()))
-    iop, spacing, pos = _check_slices(folder, slices)
+    iop, spacing, pos = _check_slices(folder, slices, allow_non_ct)
     order, affine = _grid(folder, iop, spacing, pos)
     first = slices[order[0]]
-    hu = _read_pixels(folder, [slices[i].file for i in order], first.rows, first.cols)
-    check_hu(folder, hu)
+    hu, stored = _read_pixels(folder, [slices[i].file for i in order], first.rows, first.cols)
+    modality = first.modality
+    check_ct(folder, hu, Stored(stored.dtype, stored.rescaled, modality), allow_non_ct)
     meta = {"format": "dicom", "path": str(folder), "series_uid": uid, "n_slices": len(slices),
             "skipped_files": skipped}
     if first.patient:

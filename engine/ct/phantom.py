@@ -21,13 +21,12 @@ import numpy as np
 
 from engine.ct import phantom_frame as pf
 from engine.ct.phantom_build import assemble
-from engine.ct.phantom_plans import (ground_truth_plans, line_markup, trajectory_angles,
-                                     write_json_atomic)
+from engine.ct.phantom_plans import ground_truth_plans, line_markup, trajectory_angles, write_json
 from engine.ct.volume import Volume
 
 __all__ = ["PHANTOM_LANDMARKS", "PHANTOM_VERSION", "build_count", "build_phantom",
            "corridor_direction", "load_or_build_phantom", "trajectory_angles",
-           "view_direction", "view_target", "write_phantom", "ground_truth_plans"]
+           "view_direction", "view_target", "write_phantom", "phantom_paths", "ground_truth_plans"]
 
 log = logging.getLogger(__name__)
 
@@ -95,24 +94,33 @@ def _stem(path: Path) -> Path:
     raise ValueError(f"phantom CT path must end in .nii or .nii.gz, not {path.name}")
 
 
+def phantom_paths(out_path) -> dict[str, Path]:
+    """Where ``write_phantom`` writes: ``{"ct", "plans", "left", "right"}`` -> paths."""
+    out = Path(out_path)
+    stem = _stem(out)
+    return {"ct": out, "plans": Path(f"{stem}.plans.json"),
+            "left": Path(f"{stem}.left.mrk.json"), "right": Path(f"{stem}.right.mrk.json")}
+
+
 def write_phantom(out_path, voxel_mm: float = 1.0) -> dict[str, Path]:
     """Write the CT (NIfTI), ``<stem>.plans.json`` and ``<stem>.{left,right}.mrk.json``.
 
-    Returns ``{"ct", "plans", "left", "right"}`` -> paths. Parent folders are created.
+    All four or none: each is written to a temporary beside it and renamed only when all
+    are written. Returns ``phantom_paths(out_path)``. Parent folders are created.
     """
     from engine.ct.io import save_nifti
+    from engine.staged_files import StagedFiles
 
-    out = Path(out_path)
-    stem = _stem(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = phantom_paths(out_path)
+    paths["ct"].parent.mkdir(parents=True, exist_ok=True)
     vol, plans = build_phantom(voxel_mm)
-    tmp = out.with_name(".tmp-" + out.name)
-    save_nifti(vol, tmp)
-    os.replace(tmp, out)
-    paths = {"ct": out, "plans": write_json_atomic(Path(f"{stem}.plans.json"), plans)}
-    for side in ("left", "right"):
-        mrk = line_markup(f"S2AI {side}", plans[side]["entry"], plans[side]["target"])
-        paths[side] = write_json_atomic(Path(f"{stem}.{side}.mrk.json"), mrk)
+    with StagedFiles(mode=None) as staged:
+        save_nifti(vol, staged.temp(paths["ct"]))
+        write_json(staged.temp(paths["plans"]), plans)
+        for side in ("left", "right"):
+            mrk = line_markup(f"S2AI {side}", plans[side]["entry"], plans[side]["target"])
+            write_json(staged.temp(paths[side]), mrk)
+        staged.commit()
     return paths
 
 

@@ -111,10 +111,8 @@ def line_markup(name: str, p0, p1, labels=("entry", "target")) -> dict:
                                            "units": "mm", "printFormat": "%-#4.4gmm"}]}]}
 
 
-def write_json_atomic(path: Path, obj) -> Path:
-    """Write ``obj`` as indented JSON via a temporary file and a rename."""
+def write_json(path: Path, obj) -> Path:
+    """Write ``obj`` as indented JSON (callers stage it: ``engine.staged_files``)."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    path.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
     return path

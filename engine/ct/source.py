@@ -28,7 +28,7 @@ def load_configured_ct(cfg: Config) -> LoadedCT:
     from engine.ct.io import load_ct
 
     path = cfg.resolve(cfg.ct.path)
-    vol = load_ct(path, nrrd_space=cfg.ct.nrrd_space)
+    vol = load_ct(path, nrrd_space=cfg.ct.nrrd_space, allow_non_ct=cfg.ct.allow_non_ct)
     plans = _sidecar_plans(path)
     return LoadedCT(vol, plans, Path(path).name)
 

@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from engine.config import Config, load_config, parse_config
@@ -17,13 +18,28 @@ def test_default_config_parses_with_demo_values():
     cfg = load_config(DEFAULT)
     assert isinstance(cfg, Config)
     assert cfg.carm.sdd_mm == 1020.0 and cfg.carm.detector_px == 1536
-    assert abs(cfg.carm.detector_mm - 297.98) < 0.01
-    assert cfg.registration.state == "known" and cfg.registration.T_P_Pre is not None
+    assert abs(cfg.carm.detector_mm - 297.984) < 1e-9          # 1536 x 0.194 mm
+    assert cfg.registration.state == "known"
+    assert np.allclose(cfg.registration.T_P_Pre.matrix[:3, 3], [0.0, -150.0, -60.0])   # default.yaml
+    assert np.allclose(cfg.registration.T_P_Pre.R, np.eye(3))
     assert cfg.tracking.source == "sim" and cfg.markers.carm == "CarmToTracker"
-    assert len(cfg.sha256) == 64
-    # K for a 256 px preview covers the same detector: f = 1020 / (297.98 / 256)
+    assert len(cfg.sha256) == 64 and cfg.ct.allow_non_ct is False
+
+
+def test_intrinsics_match_hand_computed_numbers_and_the_detector_geometry():
+    cfg = load_config(DEFAULT)
+    # Full detector: f = 1020 mm / 0.194 mm = 5257.732 px, centre (1536 - 1) / 2 = 767.5.
+    K = cfg.carm.K()
+    assert K[0, 0] == pytest.approx(5257.732, abs=1e-3) and K[1, 1] == K[0, 0]
+    assert (K[0, 2], K[1, 2]) == (767.5, 767.5) and K[0, 1] == 0 and list(K[2]) == [0, 0, 1]
+    # A 256 px preview of the same detector: pixels of 297.984 / 256 = 1.164 mm, so
+    # f = 1020 / 1.164 = 876.289 px, centre 127.5.
     K = cfg.carm.K(256)
-    assert abs(K[0, 0] - 1020 / (1536 * 0.194 / 256)) < 1e-9 and K[0, 2] == 127.5
+    assert K[0, 0] == pytest.approx(876.289, abs=1e-3) and (K[0, 2], K[1, 2]) == (127.5, 127.5)
+    # Physical check: a point on the detector plane (z = SDD = 1020 mm) 116.4 mm right of and
+    # 58.2 mm above the principal point is 100 px right and 50 px up: (227.5, 77.5).
+    x = K @ np.array([116.4, -58.2, 1020.0])
+    assert x[:2] / x[2] == pytest.approx([227.5, 77.5], abs=1e-9)
 
 
 def write(tmp_path, text, name="c.yaml"):
@@ -92,8 +108,31 @@ def test_empty_file_gives_defaults(tmp_path):
 
 
 def test_paths_resolve_relative_to_the_config_file(tmp_path):
+    (tmp_path / "scans").mkdir()
+    (tmp_path / "scans" / "ct.nii.gz").write_bytes(b"x")
     cfg = load_config(write(tmp_path, "ct: {path: scans/ct.nii.gz}"))
     assert cfg.resolve(cfg.ct.path) == tmp_path / "scans" / "ct.nii.gz"
+
+
+def test_input_files_the_config_names_must_exist(tmp_path):
+    with pytest.raises(ConfigError) as ei:
+        load_config(write(tmp_path, "ct: {path: scans/none.nii.gz}"))
+    assert ei.value.key == "ct.path" and str(tmp_path / "scans" / "none.nii.gz") in ei.value.message
+    with pytest.raises(ConfigError) as ei:
+        load_config(write(tmp_path, 'tracking: {source: "replay:rec.jsonl"}'))
+    assert ei.value.key == "tracking.source" and "not found" in ei.value.message
+    (tmp_path / "rec.jsonl").write_text("{}\n")                 # present: accepted
+    assert load_config(write(tmp_path, 'tracking: {source: "replay:rec.jsonl"}')).tracking.source
+
+
+def test_a_key_given_twice_is_refused_not_silently_overridden(tmp_path):
+    with pytest.raises(ConfigError, match="line 3: duplicate key 'carm'"):
+        load_config(write(tmp_path, "carm: {sdd_mm: 1020}\ndrr: {mode: mono}\ncarm: {sdd_mm: 900}\n"))
+    with pytest.raises(ConfigError, match="duplicate key 'step_mm'"):
+        load_config(write(tmp_path, "drr:\n  step_mm: 1.0\n  step_mm: 0.5\n"))
+    # YAML merge keys still work: an explicit key overrides the merged one, as YAML defines
+    cfg = load_config(write(tmp_path, "drr:\n  <<: {step_mm: 2.0, mode: mono}\n  step_mm: 0.5\n"))
+    assert (cfg.drr.step_mm, cfg.drr.mode) == (0.5, "mono")
 
 
 def test_cli_bad_config_is_one_line_exit_2(tmp_path):
