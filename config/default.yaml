@@ -68,6 +68,8 @@ tracking:
 ct:
   path: phantom             # the built-in pelvis phantom, or a NIfTI / NRRD / DICOM folder path
   phantom_voxel_mm: 1.0
+  allow_non_ct: false       # true: load volumes that fail the CT plausibility rules (research data;
+                            # engine/ct/plausibility.py); NaN, bad geometry, truncation: always refused
 
 registration:               # the patient marker was on the phantom during the CT (as in the paper's study)
   state: known

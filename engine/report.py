@@ -17,7 +17,7 @@ import io
 import json
 from pathlib import Path
 
-from engine.session_store import PATIENT_FILE, atomic_write, make_private_dir, to_json
+from engine.session_store import FILE_MODE, PATIENT_FILE, fsync_dir, make_private_dir, to_json
 from engine.workflow_counts import totals
 from engine.workflow_model import ACCEPTED, PHASES, SIDES, VIEW_NAMES, VIEWS
 
@@ -130,13 +130,32 @@ def format_csv(report: dict) -> str:
 
 
 def write_exports(report: dict, session, folder) -> dict[str, Path]:
-    """Write report.json, report.csv and report.html (self-contained) into ``folder``."""
+    """Write report.json, report.csv and report.html (self-contained) into ``folder``, all
+    three or none (``engine.staged_files``; a folder this call created is removed again on
+    failure). Raises OSError, or ``OutputPathError`` for a target that is a folder."""
     from engine.report_html import render_html
+    from engine.staged_files import StagedFiles, check_target
 
     folder = Path(folder)
-    make_private_dir(folder)
     out = {"json": folder / "report.json", "csv": folder / "report.csv", "html": folder / "report.html"}
-    atomic_write(out["json"], to_json(report))
-    atomic_write(out["csv"], format_csv(report).encode("utf-8"))
-    atomic_write(out["html"], render_html(report, session).encode("utf-8"))
+    blobs = {"json": to_json(report), "csv": format_csv(report).encode("utf-8"),
+             "html": render_html(report, session).encode("utf-8")}
+    if folder.is_dir():
+        for p in out.values():
+            check_target(p, "--export")
+    created = [p for p in (folder, *folder.parents) if not p.exists()]
+    try:
+        make_private_dir(folder)
+        with StagedFiles(mode=FILE_MODE) as staged:
+            for key, path in out.items():
+                staged.temp(path).write_bytes(blobs[key])
+            staged.commit()
+    except OSError:
+        for p in created:              # innermost first; only folders this call made, if empty
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        raise
+    fsync_dir(folder)
     return out

@@ -43,13 +43,15 @@ def add_arguments(p) -> None:
 
 def _load_ct(args):
     """(volume, plans, label)."""
+    cfg = getattr(args, "cfg", None)
     if args.ct:
         from engine.ct.io import load_ct
 
-        return load_ct(args.ct), None, args.ct
+        ct_cfg = getattr(cfg, "ct", None)
+        return load_ct(args.ct, nrrd_space=getattr(ct_cfg, "nrrd_space", None),
+                       allow_non_ct=getattr(ct_cfg, "allow_non_ct", False)), None, args.ct
     from engine.ct.phantom import load_or_build_phantom
 
-    cfg = getattr(args, "cfg", None)
     voxel = cfg.ct.phantom_voxel_mm if cfg is not None else 1.0
     cache = cfg.resolve(cfg.ct.cache_folder) if cfg is not None else ".xguidear-cache"
     vol, plans = load_or_build_phantom(cache, voxel)

@@ -33,8 +33,12 @@ def run(args) -> int:
         raise UsageError(str(exc)) from None
     report = build_report(session, include_patient_identity=args.cfg.report.include_patient_identity)
     if args.export:
+        from engine.staged_files import OutputPathError
+
         try:
             write_exports(report, session, args.export)
+        except OutputPathError as exc:
+            raise UsageError(f"cannot write the report: {exc}") from None
         except OSError as exc:
             raise UsageError(f"cannot write the report to {args.export} ({exc.strerror or exc})") from None
     if args.json:

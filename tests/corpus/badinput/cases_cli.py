@@ -240,6 +240,14 @@ def report_export_to_file(d):
     return report("session", "--export", "file.txt/out")
 
 
+@case("report", "--export into a folder whose report.html is a folder (json and csv not left)",
+      ("cannot write", "is a folder"))
+def report_export_html_is_folder(d):
+    copy_session(d)
+    (d / "out" / "report.html").mkdir(parents=True)
+    return report("session", "--export", "out")
+
+
 # ---------------------------------------------------------------- controls: must be accepted
 
 @control("control", "drr on the real-CT-like NIfTI (uint16 + intercept, anisotropic)")
