@@ -12,13 +12,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_console_autopilot_one_side(tmp_path):
-    text = (ROOT / "config" / "default.yaml").read_text()
-    text = text.replace("phantom_voxel_mm: 1.0", "phantom_voxel_mm: 2.0").replace("image_px: 768", "image_px: 384")
-    text = text.replace("folder: ~/xguidear-sessions", f"folder: {tmp_path / 'sessions'}")
-    text = text.replace("min_free_gb: 2.0", "min_free_gb: 0.0")   # CI disks may be small; refusal is tested apart
-    cfg = tmp_path / "fast.yaml"
-    cfg.write_text(text)
+def test_console_autopilot_one_side(tmp_path, demo_config):
+    cfg = demo_config(tmp_path / "fast.yaml", **{
+        "ct.phantom_voxel_mm": 2.0, "xray.image_px": 384, "session.folder": str(tmp_path / "sessions"),
+        "session.min_free_gb": 0.0})                 # CI disks may be small; refusal is tested apart
     out = tmp_path / "run"
     r = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, str(ROOT / "main.py"),
                         "--config", str(cfg), "autopilot", "--out", str(out), "--sides", "left"],

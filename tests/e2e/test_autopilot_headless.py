@@ -30,15 +30,10 @@ def one_error_line(r) -> str:
 
 
 @pytest.fixture(scope="module")
-def fast_config(tmp_path_factory):
+def fast_config(tmp_path_factory, demo_config):
     """The demo config with the 2 mm phantom and 384² shots."""
-    data = yaml.safe_load((ROOT / "config" / "default.yaml").read_text(encoding="utf-8"))
-    data["ct"]["phantom_voxel_mm"] = 2.0
-    data["xray"]["image_px"] = 384
-    data["session"]["min_free_gb"] = 0.0
-    path = tmp_path_factory.mktemp("cfg") / "fast.yaml"
-    path.write_text(yaml.safe_dump(data), encoding="utf-8")
-    return path
+    return demo_config(tmp_path_factory.mktemp("cfg") / "fast.yaml", **{
+        "ct.phantom_voxel_mm": 2.0, "xray.image_px": 384, "session.min_free_gb": 0.0})
 
 
 def _kill_bench():

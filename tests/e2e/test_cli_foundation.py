@@ -76,16 +76,13 @@ def test_bad_ct_file_is_one_line_exit_2(tmp_path):
     assert str(bad) in line
 
 
-def test_console_opens_on_the_demo_and_shows_the_bone(tmp_path):
+def test_console_opens_on_the_demo_and_shows_the_bone(tmp_path, demo_config):
     """The README's run command, headless: the window opens, loads the phantom, renders it."""
     import cv2
 
     shot = tmp_path / "console.png"
-    cfg = tmp_path / "demo.yaml"
-    text = (ROOT / "config" / "default.yaml").read_text()
-    cfg.write_text(text.replace("phantom_voxel_mm: 1.0", "phantom_voxel_mm: 2.0")
-                   .replace("folder: ~/xguidear-sessions", f"folder: {tmp_path / 'sessions'}")
-                   .replace("min_free_gb: 2.0", "min_free_gb: 0.0"))
+    cfg = demo_config(tmp_path / "demo.yaml", **{"ct.phantom_voxel_mm": 2.0, "session.min_free_gb": 0.0,
+                                                 "session.folder": str(tmp_path / "sessions")})
     r = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1600x1000x24", sys.executable,
                         str(ROOT / "main.py"), "--config", str(cfg), "--screenshot", str(shot)],
                        capture_output=True, text=True, timeout=180)

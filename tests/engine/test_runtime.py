@@ -8,10 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine import kinematics as kin
 from engine.config import load_config
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewRequestEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
-from engine.geometry import pose_distance
+from engine.geometry import RigidTransform, pose_distance
 from engine.runtime import Engine
 from engine.tracking.sim_or import SimOR
 from engine.tracking.source import PoseSample, TrackingSource
@@ -102,7 +101,12 @@ def test_live_preview_renders_the_tracked_pose_and_events_are_immutable(rig):
     mm, deg = pose_distance(believed, type(believed)(f.T_pre_source))
     assert mm < 3.0 and deg < 0.3                               # tracker noise only
     tool = ev.of(ToolPoseEvent)[-1]
-    assert tool.live and tool.T_pre_T is not None and tool.T_T_source is not None
+    assert tool.live
+    # the tool in the CT and on the live source, against the simulator's noise-free poses
+    mm, deg = pose_distance(sim.T_S_Pre().inverse() @ sim.T_S_T(), RigidTransform(tool.T_pre_T))
+    assert mm < 3.0 and deg < 0.3
+    mm, deg = pose_distance(sim.T_S_T().inverse() @ sim.believed_T_S_Source(), RigidTransform(tool.T_T_source))
+    assert mm < 3.0 and deg < 0.3                               # two markers and a ~1 m lever
 
 
 def test_one_still_frame_at_rest_and_coarse_frames_while_moving(rig):
@@ -119,8 +123,13 @@ def test_one_still_frame_at_rest_and_coarse_frames_while_moving(rig):
     step(0.6)
     stills = [f for f in ev.of(PreviewFrameEvent) if f.still]
     assert len(stills) == 2
-    iso = stills[-1].T_pre_source[:3, :3] @ [0, 0, 600.0] + stills[-1].T_pre_source[:3, 3]
-    assert np.isfinite(iso).all()
+    # The second still shows where the C-arm came to rest (the simulator's own noise-free
+    # chain is the oracle), and it is the first one turned by the ten 0.5 deg orbital steps.
+    believed = sim.T_S_Pre().inverse() @ sim.believed_T_S_Source()
+    mm, deg = pose_distance(believed, RigidTransform(stills[-1].T_pre_source))
+    assert mm < 3.0 and deg < 0.3                               # tracker noise only
+    _, turned = pose_distance(RigidTransform(stills[0].T_pre_source), RigidTransform(stills[-1].T_pre_source))
+    assert abs(turned - 5.0) < 0.3
 
 
 def test_frozen_when_a_marker_is_lost_and_nothing_old_is_rendered(rig):
@@ -235,7 +244,11 @@ def test_no_registration_means_no_preview_but_the_tool_is_tracked(rig):
     step(0.1)
     assert ev.status() == "no_registration" and not ev.of(PreviewRequestEvent)
     tool = ev.of(ToolPoseEvent)[-1]
-    assert tool.live and tool.T_S_T is not None and tool.T_pre_T is None and tool.T_T_source is not None
+    assert tool.live and tool.T_pre_T is None and tool.tip_pre is None      # no CT pose without T_P_Pre
+    mm, deg = pose_distance(sim.T_S_T(), RigidTransform(tool.T_S_T))         # but the tool is tracked
+    assert mm < 1.0 and deg < 0.3
+    mm, deg = pose_distance(sim.T_S_T().inverse() @ sim.believed_T_S_Source(), RigidTransform(tool.T_T_source))
+    assert mm < 3.0 and deg < 0.3
     eng.set_registration(CFG.registration.T_P_Pre)
     step(0.1)
     assert ev.status() == "live" and ev.of(PreviewFrameEvent)
@@ -248,8 +261,10 @@ def test_tool_tip_in_ct_follows_the_cannula(rig):
     step(0.1)
     tool = ev.of(ToolPoseEvent)[-1]
     assert np.linalg.norm(tool.tip_pre - entry) < 2.0            # marker noise at a 250 mm lever
-    tip_direct = kin.Tool(CFG.tool.tip_mm, CFG.tool.n_tool)
-    assert abs(np.linalg.norm(tool.axis_pre) - 1.0) < 1e-9 and tip_direct is not None
+    # the drilling axis in the CT is the direction the cannula was put along
+    wanted = np.array([0.3, -0.9, -0.3]) / np.linalg.norm([0.3, -0.9, -0.3])
+    assert abs(np.linalg.norm(tool.axis_pre) - 1.0) < 1e-9
+    assert np.degrees(np.arccos(np.clip(tool.axis_pre @ wanted, -1.0, 1.0))) < 0.5
 
 
 def test_a_bad_subscriber_is_reported_to_the_others(rig):

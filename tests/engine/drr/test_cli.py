@@ -100,7 +100,6 @@ def test_bad_files_and_options(tmp_path, ct_file):
         drr_cmd.run(_args(ct=ct_file, view=view, out=tmp_path / "no" / "x.png"))
 
 
-@pytest.mark.skipif(not MAIN.exists(), reason="main.py not written yet")
 def test_main_py_exit_codes(tmp_path, ct_file):
     good = _view_file(tmp_path)
     bad = _view_file(tmp_path, "bad.json", T_pre_source=np.diag([1.0, 2.0, 1.0, 1.0]).tolist())

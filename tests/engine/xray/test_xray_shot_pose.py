@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from engine.geometry import RigidTransform, rotation_about
-from engine.kinematics import anchor_shot
 from engine.tracking.source import PoseSample
 from engine.tracking.state import MarkerStates
 from engine.xray.shot_pose import shot_poses
@@ -33,15 +32,23 @@ def states(cfg):
 
 
 def test_median_of_the_window_and_anchor(states, cfg):
-    C, P = pose(10, 20, 1000), pose(-5, 0, 900, deg=10)
+    # Hand-built rig: C-arm marker at (10, 20, 1000), not rotated; the source 120 mm along
+    # x and 900 mm below it (T_C_Source), so at (130, 20, 100) in the room. The patient
+    # marker sits at (-5, 0, 900) turned 90 deg about z: in its frame that source point is
+    # Rz(-90) (130 + 5, 20, 100 - 900) = (20, -135, -800), the principal ray (room +z) stays
+    # +z and the detector's u axis (room +x) becomes -y.
+    cfg = dataclasses.replace(cfg, carm=dataclasses.replace(
+        cfg.carm, T_C_Source=RigidTransform.from_translation([120.0, 0.0, -900.0])))
+    C, P = pose(10, 20, 1000), pose(-5, 0, 900, deg=90)
     feed(states, cfg.markers.carm, 9.0, 10.5, lambda t: C, noise_mm=0.05, seed=1)
     feed(states, cfg.markers.patient, 9.0, 10.5, lambda t: P, noise_mm=0.05, seed=2)
     feed(states, cfg.markers.tool, 9.0, 10.5, lambda t: pose(0, 0, 10 * t))   # the tool may move
     sp = shot_poses(states, 10.0, cfg)
     assert not sp.moved and not sp.stale and sp.flags == frozenset() and sp.overlay_ok
     assert np.linalg.norm(sp.T_S_C.t - C.t) < 0.05 and np.linalg.norm(sp.T_S_P.t - P.t) < 0.05
-    np.testing.assert_allclose(sp.T_P_source.matrix,
-                               anchor_shot(sp.T_S_P, sp.T_S_C, cfg.carm.T_C_Source).matrix)
+    assert np.linalg.norm(sp.T_P_source.t - [20.0, -135.0, -800.0]) < 0.1      # two markers' noise
+    np.testing.assert_allclose(sp.T_P_source.R[:, 2], [0.0, 0.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(sp.T_P_source.R[:, 0], [0.0, -1.0, 0.0], atol=1e-9)
     assert set(sp.tracker_poses) == {cfg.markers.carm, cfg.markers.patient, cfg.markers.tool}
     assert sp.tracker_poses[cfg.markers.tool].moved               # reported, not flagged
     assert sp.tracker_poses[cfg.markers.carm].n_samples == pytest.approx(0.2 * RATE, abs=1)
