@@ -112,7 +112,14 @@ def line_markup(name: str, p0, p1, labels=("entry", "target")) -> dict:
 
 
 def write_json(path: Path, obj) -> Path:
-    """Write ``obj`` as indented JSON (callers stage it: ``engine.staged_files``)."""
+    """Write ``obj`` as indented JSON (``write_phantom`` stages it: ``engine.staged_files``)."""
     path = Path(path)
     path.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def write_json_atomic(path: Path, obj) -> Path:
+    """Write ``obj`` as indented JSON via a temporary file and a rename."""
+    path = Path(path)
+    write_json(path.with_name(path.name + ".tmp"), obj).replace(path)
     return path

@@ -28,7 +28,7 @@ from __future__ import annotations
 import importlib
 import json
 import pkgutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -45,7 +45,6 @@ class Case:
     what: str
     make: Callable[[Path], list]
     expect: tuple[str, ...] = ()
-    needs: tuple[str, ...] = field(default=())   # shared inputs it uses ("view", "ct", ...)
 
 
 def _register(table: dict, group: str, what: str, expect=(), name: str | None = None):

@@ -152,7 +152,7 @@ def write_session(folder: Path) -> Path:
 
 def copy_session(d: Path, name: str = "session") -> Path:
     """A fresh copy of the shared session in the case folder, to break."""
-    return Path(shutil.copytree(d / VIEW.rsplit("/", 1)[0] / "session", d / name))
+    return Path(shutil.copytree(d / SESSION, d / name))
 
 
 def write_shared(folder: Path) -> None:
