@@ -45,6 +45,9 @@ class ConsoleOperator(HeadlessOperator):
             return bar.buttons[action]
         if action == "select_side":
             return bar.side_buttons[arg]
+        if action == "confirm":                      # the question's answer button, in the window
+            self._pump(30)
+            return self.capp.win.confirm_bar.buttons.get(arg)
         return None
 
     def act(self, action: str, arg=None):
@@ -53,6 +56,8 @@ class ConsoleOperator(HeadlessOperator):
 
         ctl = self.capp.controller
         w = self._widget_for(action, arg)
+        if w is None and action == "confirm":
+            raise AutopilotError(f"the question's answer {arg!r} is not on screen")
         if w is None:          # no button for it (e.g. the verification view): the menu's route
             st = super().act(action, arg)
         else:

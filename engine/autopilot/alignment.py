@@ -27,7 +27,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from engine.augmentation import trajectory_overlay
+from engine.augmentation import distance_to_polyline, trajectory_overlay
 from engine.autopilot.criteria import json_number
 from engine.geometry import RigidTransform, project
 from engine.kinematics import T_T_source_on_shot, Tool, project_cannula
@@ -109,6 +109,31 @@ def shot_miss(shot, T_S_T, T_S_P, tool: Tool, plan: Mapping, depth_mm: float = A
 def alignment(shots: Sequence, T_S_T, T_S_P, tool: Tool, plan: Mapping) -> Alignment:
     """The verdict over the accepted shots (each must be anchored: ``T_P_source`` set)."""
     return Alignment(tuple(shot_miss(s, T_S_T, T_S_P, tool, plan) for s in shots))
+
+
+STEEL_RIDGE = 1.0          # −ln(I/I0) above the local anatomy: only metal attenuates this much
+
+
+def wire_offset_px(image_raw, axis_uv, band_px: float = 12.0) -> tuple[float | None, int]:
+    """Where the K-wire's shadow lies against the drawn trajectory on a shot: the distance
+    (px) from the attenuation-weighted centre of the steel within ``band_px`` of the drawn
+    polyline ``axis_uv`` (detector-frame pixels; a point when seen end-on) to that
+    polyline, and how many steel pixels were seen (None, 0 when no wire is in view).
+    ``image_raw``: the shot, larger = more attenuation."""
+    from scipy.ndimage import median_filter
+
+    raw = np.asarray(image_raw, np.float64)
+    ridge = raw - median_filter(raw, size=21)
+    vs, us = np.nonzero(ridge > STEEL_RIDGE)
+    if len(us) == 0:
+        return None, 0
+    pts = np.column_stack([us, vs]).astype(float)
+    near = distance_to_polyline(pts, axis_uv) < band_px
+    if near.sum() < 5:
+        return None, int(near.sum())
+    w = ridge[vs[near], us[near]]
+    centre = (pts[near] * w[:, None]).sum(0) / w.sum()
+    return float(distance_to_polyline(centre[None], axis_uv)[0]), int(near.sum())
 
 
 def drilled_miss(shot, T_S_T, T_S_P, tool: Tool, plan: Mapping, drilled_mm: float) -> ShotMiss:

@@ -139,6 +139,13 @@ class Hand:
         self.op.sim_or.set_tool_pose(tip, direction, frame="pre")
         self.op.elapse(self.durations.draw(self.rng, "hand_move"))
 
+    def park(self, side: str, plan) -> None:
+        """Hold the cannula ready beside the patient on ``side`` (out of the X-ray beam while
+        the views are found): 250 mm lateral of the planned entry, pointing down."""
+        entry, _ = _plan(plan)
+        sgn = 1.0 if side == "left" else -1.0              # LPS +x is the patient's left
+        self._set(entry + np.array([sgn * 250.0, 60.0, 0.0]), np.array([0.0, -1.0, 0.0]))
+
     def place(self, plan) -> None:
         """The first placement on the dorsal sacrum, aimed roughly along the plan."""
         entry, d = _plan(plan)

@@ -90,9 +90,15 @@ class HeadlessOperator:
 
     # -- the Operator interface ----------------------------------------------------------
     def act(self, action: str, arg=None):
+        """Do ``action``; ``confirm`` takes the answer (e.g. "capture", "left") to the open question."""
         proc = self.stack.procedure
         with self._lock:
             n_err, n_warn = len(self._errors), len(self._warnings)
+        if action == "confirm":
+            q = proc.state().confirm
+            if q is None:
+                raise AutopilotError("no question to answer")
+            arg = {"id": q.id, "answer": arg}
         proc.do(action, arg)
         if not proc.wait_until_idle(self.wait_s):
             raise AutopilotError(f"the procedure did not handle {action!r} within {self.wait_s:g} s")
@@ -100,7 +106,7 @@ class HeadlessOperator:
             errors, warnings = self._errors[n_err:], self._warnings[n_warn:]
         if errors:
             raise AutopilotError(f"{action} failed: {errors[0]}")
-        if warnings and action != "capture":        # a capture's warning: the shot is flagged
+        if warnings and action not in ("capture", "confirm"):   # a capture's warning: the shot is flagged
             raise AutopilotError(f"{action} refused: {warnings[0]}")
         st = proc.state()
         if st.capture_stopped:

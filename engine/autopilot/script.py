@@ -23,11 +23,12 @@ from typing import Optional
 
 import numpy as np
 
-from engine.autopilot.alignment import alignment, drilled_miss
+from engine.autopilot.alignment import alignment, drilled_miss, wire_offset_px
 from engine.autopilot.assistant import Assistant, Durations, Hand
 from engine.autopilot.criteria import view_quality
 from engine.autopilot.operator import AutopilotError
 from engine.ct.phantom import view_direction, view_target
+from engine.geometry import RigidTransform
 from engine.tracking.carm_kinematics import CArmJoints, CArmLimitError
 
 VIEWS = ("ap", "inlet", "teardrop")
@@ -62,6 +63,7 @@ class ProcedureScript:
 
     def side(self, side: str) -> None:
         self.press("select_side", side)
+        self.hand.park(side, self.plans[side])    # the cannula to this side, out of the beam
         for _ in range(20):                       # steps of one side; each handler moves on
             st = self.op.state()
             if st.step in VIEWS:
@@ -139,10 +141,23 @@ class ProcedureScript:
             (self.assistant.correct if moves else self.assistant.first_move)(goal)
             moves += 1
 
+    def answer(self, side: str, st):
+        """Answer the console's question before an exposure, as the surgeon would: the side
+        being worked on; a cannula on the other side is seen and the X-ray taken anyway
+        (the cannula is parked; the warning is logged)."""
+        q = st.confirm
+        self._record("question", side, st.step or "-", kind=q.kind, text=q.text)
+        self.op.elapse(self.d.draw(self.rng, "button"))
+        return self.op.act("confirm", side if q.kind == "choose_side" else "capture")
+
     def shoot(self, side: str, view: str, verification: bool) -> Optional[str]:
         """Capture, study the shot, accept it if it meets the criterion (else reject);
         returns the shot id when accepted."""
         st = self.press("capture")
+        for _ in range(2):                        # at most: which side, then a side check
+            if st.confirm is None:
+                break
+            st = self.answer(side, st)
         sid = st.pending
         shot = self.op.shot(sid) if sid else None
         if shot is None:
@@ -155,12 +170,25 @@ class ProcedureScript:
             q = self._judge(view, side, shot.K, shot.T_pre_source, shot.display)
             ok, extra["quality"] = q.ok, q.to_dict()
             if verification:
-                miss = drilled_miss(shot, self.op.tracked("tool"), self.op.tracked("patient"), self.op.tool,
-                                    self.plans[side], self.screw_length_mm)
+                tool_T, patient_T = self.op.tracked("tool"), self.op.tracked("patient")
+                miss = drilled_miss(shot, tool_T, patient_T, self.op.tool, self.plans[side], self.screw_length_mm)
                 extra["drilled_miss"] = miss.to_dict()
+                extra["wire"] = self.wire_check(shot, tool_T, patient_T)
         self.press("accept" if ok else "reject")
         self._record("shot", side, view, shot=sid, accepted=ok, purpose=shot.purpose, **extra)
         return sid if ok else None
+
+    def wire_check(self, shot, tool_T, patient_T) -> dict:
+        """On a verification shot: where the K-wire's shadow lies against the trajectory
+        drawn from the tracked cannula (the wire behind the tip, detector pixels)."""
+        from engine.augmentation import trajectory_overlay
+
+        if tool_T is None or patient_T is None:
+            return {"seen": False, "reason": "cannula or patient marker not tracked"}
+        ov = trajectory_overlay(shot.K, shot.image.shape, RigidTransform(shot.T_P_source), tool_T, patient_T,
+                                self.op.tool, length_mm=-150.0, samples=31)
+        off, n = wire_offset_px(shot.image, ov.axis)
+        return {"seen": off is not None, "offset_px": None if off is None else round(off, 3), "steel_px": n}
 
     # -- the cannula -------------------------------------------------------------------
     def align(self, side: str) -> None:

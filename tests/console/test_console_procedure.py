@@ -226,9 +226,19 @@ def test_drawn_trajectory_passes_through_an_x_rayed_bead_on_the_cannula_axis(qtb
         h, w_ = raw.shape
         yy, xx = np.mgrid[:h, :w_]
         bump[np.hypot(xx - (w_ - 1) / 2, yy - (h - 1) / 2) > 0.5 * min(h, w_) - 25] = 0   # FOV edge
-        metal = bump > 0.5 * bump.max()
+        from scipy.ndimage import label
+
+        # the shot also shows the K-wire (a steel line behind the tip): the bead is the
+        # compact blob among the metal
+        lab, n = label(bump > 0.3 * bump.max())
+        blobs = []
+        for i in range(1, n + 1):
+            vs, us = np.nonzero(lab == i)
+            extent = max(np.ptp(us), np.ptp(vs)) + 1
+            blobs.append((len(us) / extent ** 2, i))       # 0.79 for a disc, small for a line
+        metal = lab == max(blobs)[1]
         vs, us = np.nonzero(metal)
-        assert 20 <= len(us) < 400, len(us)             # ~13 px across at 384 px
+        assert 20 <= len(us) < 400 and max(blobs)[0] > 0.5, (len(us), max(blobs))   # ~13 px across at 384 px
         w = bump[metal]
         bead_uv = np.array([(us * w).sum() / w.sum(), (vs * w).sum() / w.sum()])
         from PySide6.QtCore import QPointF

@@ -114,3 +114,19 @@ def test_bad_output_folders_and_sides_are_exit_2(tmp_path, fast_config):
     data["tracking"]["source"] = "igtl://127.0.0.1:18944"
     igtl.write_text(yaml.safe_dump(data))
     assert "tracking.source" in one_error_line(run("autopilot", "--headless", "--out", tmp_path / "i", config=igtl))
+
+
+def test_the_right_side_alone_runs_to_done_and_its_verification_shows_the_wire(tmp_path, fast_config):
+    out = tmp_path / "right"
+    r = run("autopilot", "--headless", "--out", out, "--sides", "right", "--seed", "1", config=fast_config)
+    assert r.returncode == 0, r.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["sides"]) == {"right"}
+    assert all(report["sides"]["right"]["views"][v]["accepted"] >= 1 for v in ("ap", "inlet", "teardrop"))
+    decisions = json.loads((out / "autopilot.json").read_text())["decisions"]
+    verif = [d for d in decisions if d["event"] == "shot" and d["purpose"] == "verification" and d["accepted"]]
+    assert verif, decisions[-5:]
+    # the simulated C-arm shows the K-wire; it lies on the drawn trajectory within the 1.7 mm
+    # calibration error (2.2 px at 384 px) plus a pixel
+    for d in verif:
+        assert d["wire"]["seen"] and d["wire"]["offset_px"] <= 1.7 / (298.0 / 384) + 1.0, d["wire"]

@@ -133,6 +133,7 @@ def wire_offset_px(cfg, phantom, calibration_error_mm, seed=6):
     assert band.sum() > 100
     w = ridge[band] ** 2                                         # the steel dominates the weights
     measured = float(np.sum(w * across[band]) / np.sum(w))
+    shot.meta["drawn_axis"] = ov.axis                              # (for the product check's test)
     # the prediction: where the wire's middle projects from the true vs the believed source
     from engine.geometry import project
 
@@ -146,6 +147,16 @@ def wire_offset_px(cfg, phantom, calibration_error_mm, seed=6):
 def test_the_wire_lies_on_the_drawn_trajectory_without_calibration_error(cfg, phantom):
     off, predicted, shot = wire_offset_px(cfg, phantom, 0.0)
     assert abs(off) <= 1.0 and abs(predicted) < 1e-6, off
+
+
+def test_the_autopilots_wire_check_agrees_with_this_measurement(cfg, phantom):
+    from engine.autopilot.alignment import wire_offset_px as product_check
+
+    off, _, shot = wire_offset_px(cfg, phantom, 1.7)
+    sim_axis = shot.meta["drawn_axis"]
+    got, n = product_check(shot.image, sim_axis)
+    assert n > 30 and got == pytest.approx(abs(off), abs=0.3)
+    assert product_check(np.zeros((64, 64)), sim_axis) == (None, 0)              # no wire, no claim
 
 
 def test_with_a_calibration_error_the_wire_is_off_the_trajectory_by_it(cfg, phantom):
