@@ -27,6 +27,7 @@ COMMANDS = {
     "track": ("engine.cli.track_cmd", "connect to a tracking source and report its health"),
     "autopilot": ("engine.cli.autopilot_cmd", "run a whole simulated procedure"),
     "report": ("engine.cli.report_cmd", "summary of a recorded session"),
+    "assess": ("engine.cli.assess_cmd", "maximum safe screw diameter along a trajectory"),
 }
 
 

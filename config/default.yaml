@@ -90,6 +90,18 @@ drr:
   bone_threshold_hu: 200
   bone_dark: true           # bone dark on a bright background, as a C-arm display shows it
 
+assessment:                 # maximum safe screw diameter (engine/assessment; DESIGN.md "assess")
+  bone_hu: 150              # bone mask threshold
+  component_fraction: 0.05  # keep connected bone components at least this fraction of the largest
+  closing_mm: 2.0           # ball radius (mm) of the closing that shuts the sacroiliac joint
+  slice_fill_max_mm2: 25    # holes up to this area are filled per axial slice (3D holes always)
+  cortex_mm: 2.0            # the cortical wall: this shell inside the outer bone surface
+  exclude_mm: 20.0          # the first 20 mm of the screw are not assessed (paper, sec. 3.4)
+  step_mm: 0.25             # sampling step along the screw
+  lengths_mm: [60, 90]
+  entry_search_mm: 150      # live cannula axis: how far ahead of the tip the bone surface is sought
+  cache_folder: ~/.cache/xguidear/distance-maps   # one distance map per CT and mask settings
+
 threads: {numba: 2, torch: 1}
 
 ui:                         # the console's drawing budget (software OpenGL is slow without a GPU)

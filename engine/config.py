@@ -272,6 +272,38 @@ class DRRConfig:
 
 
 @dataclass(frozen=True)
+class AssessmentConfig:
+    """Safe screw diameter (engine/assessment): the bone mask, the cortical wall, the sampling.
+
+    The mask: HU >= ``bone_hu``; connected components (26-connected) of at least
+    ``component_fraction`` of the largest are kept; a closing with a ball of ``closing_mm``
+    (mm, radius) shuts the sacroiliac joint (gaps narrower than twice it close: the hip
+    joint too when it is that narrow); holes are filled in 3D and, up to
+    ``slice_fill_max_mm2`` each, per axial slice (larger ones -- the sacral canal, the
+    pelvic cavity -- stay open). The distance map is cached in ``cache_folder``.
+    """
+
+    bone_hu: Annotated[float, Range(-500, 3000)] = 150.0
+    component_fraction: Annotated[float, Range(0, 1, lo_open=True)] = 0.05
+    closing_mm: Annotated[float, Range(0, 10)] = 2.0
+    slice_fill_max_mm2: Annotated[float, Range(0, 10000)] = 25.0
+    cortex_mm: Annotated[float, Range(0, 10)] = 2.0
+    exclude_mm: Annotated[float, Range(0, 100)] = 20.0        # first mm of the screw not assessed (paper 3.4)
+    step_mm: Annotated[float, Range(0.01, 0.25)] = 0.25
+    lengths_mm: list[Annotated[float, Range(1, 300)]] = field(default_factory=lambda: [60.0, 90.0])
+    entry_search_mm: Annotated[float, Range(1, 500)] = 150.0  # live axis: how far ahead of the tip bone is sought
+    cache_folder: str = "~/.cache/xguidear/distance-maps"
+
+    def validate(self) -> str | None:
+        if not self.lengths_mm:
+            return "lengths_mm: must name at least one screw length"
+        short = [L for L in self.lengths_mm if L <= self.exclude_mm]
+        if short:
+            return f"lengths_mm: {short[0]:g} mm is not longer than exclude_mm ({self.exclude_mm:g} mm)"
+        return None
+
+
+@dataclass(frozen=True)
 class Threads:
     """Thread budget: the two cores are shared by numba/torch, the GUI and software OpenGL."""
 
@@ -315,6 +347,7 @@ class Config:
     ct: CTConfig = field(default_factory=CTConfig)
     registration: Registration = field(default_factory=lambda: Registration(state="unknown"))
     drr: DRRConfig = field(default_factory=DRRConfig)
+    assessment: AssessmentConfig = field(default_factory=AssessmentConfig)
     threads: Threads = field(default_factory=Threads)
     ui: UIConfig = field(default_factory=UIConfig)
     session: SessionConfig = field(default_factory=SessionConfig)

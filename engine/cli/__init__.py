@@ -40,3 +40,36 @@ def non_negative(text: str) -> float:
     if not (math.isfinite(x) and x >= 0):
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return x
+
+
+def vector(n: int):
+    """argparse type: ``n`` finite numbers in one comma-separated value (``--entry=-12.5,40,-3``)."""
+    import argparse
+    import math
+
+    def parse(text: str) -> tuple[float, ...]:
+        parts = [p.strip() for p in text.split(",")]
+        try:
+            v = tuple(float(p) for p in parts)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {n} comma-separated numbers, got {text!r}") from None
+        if len(v) != n:
+            raise argparse.ArgumentTypeError(f"must be {n} comma-separated numbers, got {len(v)} in {text!r}")
+        if not all(math.isfinite(x) for x in v):
+            raise argparse.ArgumentTypeError(f"must be finite numbers, got {text!r}")
+        return v
+    return parse
+
+
+def positive_list(text: str) -> tuple[float, ...]:
+    """argparse type: one or more comma-separated finite numbers > 0 (``--lengths 60,90``)."""
+    import argparse
+    import math
+
+    try:
+        v = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {text!r}") from None
+    if not v or not all(math.isfinite(x) and x > 0 for x in v):
+        raise argparse.ArgumentTypeError(f"must be finite numbers > 0, got {text!r}")
+    return v

@@ -21,12 +21,12 @@ import numpy as np
 
 from engine.ct import phantom_frame as pf
 from engine.ct.phantom_build import assemble
-from engine.ct.phantom_plans import (ground_truth_plans, line_markup, trajectory_angles,
-                                     write_json_atomic)
+from engine.ct.phantom_plans import ground_truth_plans, trajectory_angles
 from engine.ct.volume import Volume
+from engine.markups import write_json_atomic, write_line
 
 __all__ = ["PHANTOM_LANDMARKS", "PHANTOM_VERSION", "build_count", "build_phantom",
-           "corridor_direction", "load_or_build_phantom", "trajectory_angles",
+           "corridor_direction", "load_or_build_phantom", "s2ai_entry_seed", "trajectory_angles",
            "view_direction", "view_target", "write_phantom", "ground_truth_plans"]
 
 log = logging.getLogger(__name__)
@@ -111,8 +111,8 @@ def write_phantom(out_path, voxel_mm: float = 1.0) -> dict[str, Path]:
     os.replace(tmp, out)
     paths = {"ct": out, "plans": write_json_atomic(Path(f"{stem}.plans.json"), plans)}
     for side in ("left", "right"):
-        mrk = line_markup(f"S2AI {side}", plans[side]["entry"], plans[side]["target"])
-        paths[side] = write_json_atomic(Path(f"{stem}.{side}.mrk.json"), mrk)
+        paths[side] = write_line(Path(f"{stem}.{side}.mrk.json"), f"S2AI {side}",
+                                 plans[side]["entry"], plans[side]["target"])
     return paths
 
 
@@ -187,3 +187,17 @@ def view_target(view: str, side: str | None = None) -> np.ndarray:
         p = ground_truth_plans()[_side(side)]
         return (np.asarray(p["entry"]) + np.asarray(p["target"])) / 2
     raise ValueError(f"view must be 'ap', 'inlet' or 'teardrop', not {view!r}")
+
+
+def s2ai_entry_seed(side: str) -> np.ndarray:
+    """Where to start looking for the S2AI entry (LPS mm): beside the dorsal sacrum, midway
+    between the S1 and S2 dorsal foramina and 3 mm lateral to their lateral edges.
+
+    From the foramina's design (not from the ground-truth plan), so an automatic planner
+    seeded here finds the corridor on its own. The point lies a few mm dorsal of the bone.
+    """
+    from engine.ct.phantom_bones import FORAMINA_DORSAL
+
+    (_, s1, r1), (_, s2, r2) = FORAMINA_DORSAL[:2]
+    p = np.array([(s1[0] + r1 + s2[0] + r2) / 2 + 3.0, (s1[1] + s2[1]) / 2, (s1[2] + s2[2]) / 2])
+    return p if _side(side) == "left" else pf.mirror(p)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage as ndi
@@ -20,8 +19,6 @@ TARGET_DEPTH_MM = 100.0          # target lies this far along the corridor from 
 CLEARANCE_SPAN_MM = (20.0, 90.0)  # s range of the clearance (first 20 mm excluded, paper 3.4)
 _GRID_STEP = 0.5                 # mm, local grid for the clearance distance map
 _GRID_HALF = 16.0                # mm, half-width of that grid around the axis
-MARKUPS_SCHEMA = ("https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/"
-                  "Markups/Resources/Schema/markups-schema-v1.0.3.json#")
 
 
 def _entry_on_surface(origin, direction) -> np.ndarray:
@@ -42,7 +39,7 @@ def _entry_on_surface(origin, direction) -> np.ndarray:
     return origin + hi * direction
 
 
-def _clearance(entry, direction) -> float:
+def clearance_along(entry, direction) -> float:
     """Min over s in CLEARANCE_SPAN_MM of the axis's distance to the cortex's inner face."""
     helper = np.array([0.0, 0.0, 1.0])
     u = np.cross(direction, helper)
@@ -66,7 +63,7 @@ def _clearance(entry, direction) -> float:
 def _plans_cached() -> str:
     frame = pf.FRAME
     entry = _entry_on_surface(frame.origin, frame.a)
-    clearance = np.floor(_clearance(entry, frame.a) * 10.0) / 10.0
+    clearance = np.floor(clearance_along(entry, frame.a) * 10.0) / 10.0
     target = entry + TARGET_DEPTH_MM * frame.a
     left = {"entry": [round(float(v), 3) for v in entry],
             "target": [round(float(v), 3) for v in target],
@@ -90,31 +87,3 @@ def trajectory_angles(entry, target) -> tuple[float, float]:
     lateral = np.degrees(np.arctan2(abs(d[0]), abs(d[1])))
     caudal = np.degrees(np.arcsin(-d[2]))
     return float(lateral), float(caudal)
-
-
-def line_markup(name: str, p0, p1, labels=("entry", "target")) -> dict:
-    """A 3D Slicer Line markup (schema 1.0.3, LPS mm) from ``p0`` to ``p1``."""
-    points = []
-    for i, (label, p) in enumerate(zip(labels, (p0, p1)), start=1):
-        points.append({"id": str(i), "label": label, "description": "", "associatedNodeID": "",
-                       "position": [float(v) for v in p],
-                       "orientation": [-1.0, -0.0, -0.0, -0.0, -1.0, -0.0, 0.0, 0.0, 1.0],
-                       "selected": True, "locked": False, "visibility": True,
-                       "positionStatus": "defined"})
-    length = float(np.linalg.norm(np.subtract(p1, p0)))
-    return {"@schema": MARKUPS_SCHEMA,
-            "markups": [{"type": "Line", "name": name, "coordinateSystem": "LPS",
-                         "coordinateUnits": "mm", "locked": False,
-                         "fixedNumberOfControlPoints": False, "labelFormat": "%N-%d",
-                         "lastUsedControlPointNumber": 2, "controlPoints": points,
-                         "measurements": [{"name": "length", "enabled": True, "value": length,
-                                           "units": "mm", "printFormat": "%-#4.4gmm"}]}]}
-
-
-def write_json_atomic(path: Path, obj) -> Path:
-    """Write ``obj`` as indented JSON via a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
