@@ -102,11 +102,16 @@ class Assessor:
         return cls(dmap, a.cortex_mm, a.exclude_mm, a.step_mm, a.lengths_mm, a.entry_search_mm)
 
     @classmethod
-    def for_volume(cls, volume, a, cache_dir=None, threads: int = 2) -> "Assessor":
-        """Load the CT's cached map (or build and cache it; seconds) and wrap it."""
+    def for_volume(cls, volume, a, cache_dir=None, threads: int = 2,
+                   ct_hash: str | None = None) -> "Assessor":
+        """Load the CT's cached map (or build and cache it; seconds) and wrap it.
+
+        ``a``: ``AssessmentConfig``; ``ct_hash``: the CT's ``content_hash()`` if known.
+        """
         from engine.assessment.cache import load_or_build
 
-        dmap, _ = load_or_build(volume, MaskParams.from_config(a), cache_dir, threads)
+        dmap, _ = load_or_build(volume, MaskParams.from_config(a), cache_dir, threads,
+                                ct_hash=ct_hash)
         return cls.from_config(dmap, a)
 
     def wall_distance(self, points) -> np.ndarray:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.assessment.kernels import map_is_valid
+from engine.assessment.kernels import map_is_valid, use_threads
 from engine.assessment.mask import MaskParams
 from engine.assessment.distance_map import (BAND_MM, DistanceMap, build_distance_map,
                                             map_key)
@@ -86,12 +86,15 @@ def save(path: Path, dmap: DistanceMap) -> None:
 
 
 def load_or_build(volume, params: MaskParams, cache_dir=None, threads: int = 2,
-                  band_mm: float = BAND_MM) -> tuple[DistanceMap, bool]:
+                  band_mm: float = BAND_MM, ct_hash: str | None = None) -> tuple[DistanceMap, bool]:
     """(the distance map of ``volume``, whether it came from the cache).
 
     ``cache_dir`` None: no cache. A cache that cannot be written is logged, not fatal.
+    ``ct_hash``: ``volume.content_hash()`` when the caller has it already (hashing a
+    512x512x300 CT takes 0.2 s, ~2 s when its array is Fortran-ordered as NIfTI gives it).
     """
-    key = map_key(volume.content_hash(), params, band_mm)
+    use_threads(threads)
+    key = map_key(ct_hash or volume.content_hash(), params, band_mm)
     path = cache_path(cache_dir, key) if cache_dir is not None else None
     if path is not None:
         dmap = load_cached(path, key, volume)

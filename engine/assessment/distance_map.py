@@ -22,12 +22,12 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from engine.assessment.mask import AssessmentError, MaskParams, bone_mask
-from engine.assessment.kernels import signed_from_features
+from engine.assessment.kernels import signed_from_features, use_threads
 
 log = logging.getLogger(__name__)
 
 # Bump when the map's meaning or layout changes: cached maps of another version are rebuilt.
-DISTANCE_MAP_VERSION = "dmap-1"
+DISTANCE_MAP_VERSION = "dmap-2"
 BAND_MM = 5.0             # how far outside the bone distances are kept (breach depth shown to here)
 
 
@@ -36,7 +36,7 @@ class DistanceMap:
     """Signed surface distance on a crop of a CT; ``affine`` maps crop voxels to LPS mm."""
 
     sd: np.ndarray                  # float32 [i, j, k] of the crop
-    feat: np.ndarray                # int32, nearest non-bone voxel (C-order index in the crop) or -1
+    feat: np.ndarray                # int32, packed offset to the nearest non-bone voxel, or -1
     affine: np.ndarray              # 4x4 crop voxel (i, j, k, 1) -> LPS mm
     offset: tuple[int, int, int]    # crop voxel 0 in the CT's grid
     ct_shape: tuple[int, int, int]
@@ -86,8 +86,6 @@ def build_distance_map(volume, params: MaskParams, threads: int = 2, band_mm: fl
     bm = bone_mask(volume, params, margin_mm=band_mm)
     t1 = time.perf_counter()
     mask = bm.mask
-    if mask.size >= 2 ** 31:
-        raise AssessmentError(f"the bone's bounding box {mask.shape} is too large to map")
     if mask.all():
         raise AssessmentError("the bone fills the whole CT: no bone surface to measure from")
     sp = volume.spacing
@@ -97,6 +95,7 @@ def build_distance_map(volume, params: MaskParams, threads: int = 2, band_mm: fl
     else:
         ft_in, ft_out = _features(mask, sp, True), _features(mask, sp, False)
     t2 = time.perf_counter()
+    use_threads(threads)
     sd = np.empty(mask.shape, np.float32)
     feat = np.empty(mask.shape, np.int32)
     signed_from_features(mask, ft_in, ft_out, np.asarray(sp, np.float64), float(band_mm), sd, feat)

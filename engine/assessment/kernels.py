@@ -3,7 +3,9 @@
 Voxel space throughout: a point's continuous index ``x = A @ (p, 1)`` (``A``: 3x4, LPS mm ->
 crop voxel), voxel centres at integers. ``sd`` is the signed distance (mm) to the outer
 bone surface, positive in bone, never below ``-band``; ``feat`` holds, for each bone voxel,
-the linear (C-order) index of its nearest non-bone voxel, and -1 elsewhere.
+the offset (voxels) to its nearest non-bone voxel, 10 bits a component packed in an int32
+(``pack_offset``), and -1 elsewhere (also where an offset exceeds +-511 voxels: such a
+voxel is sampled trilinearly).
 
 The surface lies half a voxel beyond the last bone voxel centre: with ``v`` the offset
 (voxels) from a point to its nearest feature voxel and ``D`` its length in mm, the distance
@@ -23,6 +25,22 @@ import numba
 import numpy as np
 
 
+def use_threads(threads: int) -> None:
+    """Let the parallel kernels use ``threads`` threads (the config's ``threads.numba``)."""
+    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+
+
+OFFSET_MAX = 511
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def pack_offset(oi, oj, ok):
+    """Three offsets in -511..511 in one non-negative int32 (-1 when one does not fit)."""
+    if abs(oi) > OFFSET_MAX or abs(oj) > OFFSET_MAX or abs(ok) > OFFSET_MAX:
+        return -1
+    return ((oi + 512) << 20) | ((oj + 512) << 10) | (ok + 512)
+
+
 @numba.njit(parallel=True, cache=True, nogil=True)
 def signed_from_features(mask, ft_in, ft_out, sp, band, sd, feat):
     """Fill ``sd`` (signed mm to the surface, >= -band) and ``feat`` from the two feature maps.
@@ -37,7 +55,7 @@ def signed_from_features(mask, ft_in, ft_out, sp, band, sd, feat):
                 if mask[i, j, k]:
                     fi, fj, fk = ft_in[0, i, j, k], ft_in[1, i, j, k], ft_in[2, i, j, k]
                     sign = 1.0
-                    feat[i, j, k] = (fi * nj + fj) * nk + fk
+                    feat[i, j, k] = pack_offset(fi - i, fj - j, fk - k)
                 else:
                     fi, fj, fk = ft_out[0, i, j, k], ft_out[1, i, j, k], ft_out[2, i, j, k]
                     sign = -1.0
@@ -52,7 +70,10 @@ def signed_from_features(mask, ft_in, ft_out, sp, band, sd, feat):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _at(sd, feat, A, sp, lo, hi, band, px, py, pz):
-    """(sd at LPS point p, 1 if p lies outside the CT's grid else 0)."""
+    """(sd at LPS point p, 1 if p lies outside the CT's grid else 0); NaN reads as outside.
+
+    No fastmath here: the bounds tests must see NaN (numba does not bounds-check indexing).
+    """
     x = A[0, 0] * px + A[0, 1] * py + A[0, 2] * pz + A[0, 3]
     y = A[1, 0] * px + A[1, 1] * py + A[1, 2] * pz + A[1, 3]
     z = A[2, 0] * px + A[2, 1] * py + A[2, 2] * pz + A[2, 3]
@@ -83,10 +104,9 @@ def _at(sd, feat, A, sp, lo, hi, band, px, py, pz):
                 if f < 0:
                     inside = False
                 elif inside:
-                    fk = f % nk
-                    fj = (f // nk) % nj
-                    fi = f // (nk * nj)
-                    vi, vj, vk = x - fi, y - fj, z - fk
+                    vi = x - ii - (((f >> 20) & 1023) - 512)
+                    vj = y - jj - (((f >> 10) & 1023) - 512)
+                    vk = z - kk - ((f & 1023) - 512)
                     a, b, c = vi * sp[0], vj * sp[1], vk * sp[2]
                     dmm = math.sqrt(a * a + b * b + c * c)
                     dvox = math.sqrt(vi * vi + vj * vj + vk * vk)
@@ -143,15 +163,14 @@ def find_entry(sd, feat, A, sp, lo, hi, band, tip, n, step, reach):
 
 @numba.njit(parallel=True, cache=True, nogil=True)
 def map_is_valid(sd, feat, band):
-    """Whether every distance is finite and >= -band, and features exist exactly where sd > 0."""
+    """Whether every distance is finite and >= -band, and features exist only where sd > 0."""
     ni, nj, nk = sd.shape
-    size = ni * nj * nk
     bad = 0
     for i in numba.prange(ni):
         for j in range(nj):
             for k in range(nk):
                 v = sd[i, j, k]
                 f = feat[i, j, k]
-                if not (v >= -band - 1e-3 and v < 1e30) or f < -1 or f >= size or ((f >= 0) != (v > 0)):
+                if not (v >= -band - 1e-3 and v < 1e30) or f < -1 or f >= (1 << 30) or (f >= 0 and v <= 0):
                     bad += 1
     return bad == 0

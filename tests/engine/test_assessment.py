@@ -187,6 +187,8 @@ def test_bad_trajectories_are_refused(tube):
         a.assess((1, 2), (1, 2, 3))
     with pytest.raises(AssessmentError, match="exceed"):
         a.assess((0, 0, 0), (0, 0, 1), lengths=(15.0,))
+    far = -(a.dmap.band_mm + a.cortex_mm)           # NaN and infinite points read as outside
+    assert (a.wall_distance([[np.nan, 0, 0], [np.inf, 0, 0], [0, -np.inf, 0]]) == far).all()
 
 
 def test_beyond_the_ct_counts_as_no_bone(tube):
@@ -259,11 +261,12 @@ def small():
     return tube_ct(spacing=(1.0, 1.0, 1.0))
 
 
-def test_cache_builds_once_then_loads_the_same_map(small, tmp_path):
+def test_cache_builds_once_then_loads_the_same_map(small, tmp_path, cfg):
     p = MaskParams()
     d1, cached1 = load_or_build(small, p, tmp_path, threads=1)
-    d2, cached2 = load_or_build(small, p, tmp_path, threads=1)
+    d2, cached2 = load_or_build(small, p, tmp_path, threads=1, ct_hash=small.content_hash())
     assert (cached1, cached2) == (False, True)
+    assert Assessor.for_volume(small, cfg.assessment, tmp_path, threads=1).dmap.key == d1.key
     assert np.array_equal(d1.sd, d2.sd) and np.array_equal(d1.feat, d2.feat)
     assert np.allclose(d1.affine, d2.affine) and d1.offset == d2.offset
     (f,) = tmp_path.iterdir()

@@ -13,7 +13,7 @@ from engine.markups import MARKUPS_SCHEMA, MarkupsError, read_line
 from engine.planning import (Plan, Priors, auto_plan, export_plan, export_trajectory, load_plan,
                              s2ai_direction, trajectory_angles)
 
-# DESIGN: the mean pelvis lives in ../shared/data/pelvis beside the repo (as test_phantom finds it)
+# DESIGN: the mean pelvis lives in ../shared/data/pelvis (beside the repo or its worktree folder)
 _ROOT = Path(__file__).resolve().parents[3]
 MEAN_PELVIS = next((r / "shared" / "data" / "pelvis" for r in (_ROOT, _ROOT.parent)
                     if (r / "shared" / "data" / "pelvis").is_dir()),
