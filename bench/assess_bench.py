@@ -174,6 +174,17 @@ def live(threads: int) -> dict:
     t0 = time.perf_counter()
     found = sum(a.assess_from_tip(tip, n) is not None for tip, n in poses)
     dt = time.perf_counter() - t0
+
+    def worker():                          # as the console runs it: off the GUI thread
+        t = time.perf_counter()
+        for tip, n in poses:
+            a.assess_from_tip(tip, n)
+        return time.perf_counter() - t
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:
+        dt_worker = pool.submit(worker).result()
     s = np.linspace(20.0, 90.0, 281)
     pts = e + s[:, None] * n0
     outv, beyond = np.empty(len(pts)), np.empty(len(pts), np.int8)
@@ -195,6 +206,7 @@ def live(threads: int) -> dict:
         return (time.perf_counter() - t) / k * 1e6
 
     return {"queries_per_s": round(len(poses) / dt), "ms_per_query": round(dt / len(poses) * 1e3, 3),
+            "worker_thread_queries_per_s": round(len(poses) / dt_worker),
             "axes_meeting_bone": found, "of": len(poses),
             "sampler_281_points_us": {"numba": round(per_call(numba_sample), 1),
                                       "scipy_map_coordinates": round(per_call(scipy_sample), 1)}}

@@ -20,6 +20,8 @@ def test_default_config_parses_with_demo_values():
     assert abs(cfg.carm.detector_mm - 297.98) < 0.01
     assert cfg.registration.state == "known" and cfg.registration.T_P_Pre is not None
     assert cfg.tracking.source == "sim" and cfg.markers.carm == "CarmToTracker"
+    a = cfg.assessment                  # DESIGN.md "assess": HU >= 150, 2 mm wall, 60/90 mm
+    assert (a.bone_hu, a.cortex_mm, a.exclude_mm, a.lengths_mm) == (150.0, 2.0, 20.0, [60.0, 90.0])
     assert len(cfg.sha256) == 64
     # K for a 256 px preview covers the same detector: f = 1020 / (297.98 / 256)
     K = cfg.carm.K(256)
@@ -53,6 +55,11 @@ def write(tmp_path, text, name="c.yaml"):
     ("display: {rotate_deg: 45}", "display.rotate_deg", "one of"),
     ("session: {share_bilateral_views: yes please}", "session.share_bilateral_views", "true or false"),
     ("carm: {source_to_isocenter_mm: 1500}", "carm.source_to_isocenter_mm", "smaller"),
+    ("assessment: {step_mm: 0.5}", "assessment.step_mm", "<= 0.25"),
+    ("assessment: {lengths_mm: [15, 90]}", "assessment.lengths_mm", "not longer than exclude_mm"),
+    ("assessment: {lengths_mm: []}", "assessment.lengths_mm", "at least one"),
+    ("assessment: {component_fraction: 0}", "assessment.component_fraction", "> 0"),
+    ("assessment: {closing_mm: -1}", "assessment.closing_mm", ">= 0"),
 ])
 def test_bad_values_name_file_key_and_problem(tmp_path, text, key, words):
     p = write(tmp_path, text)
