@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.assessment import Assessor, TrajectoryAssessment
+from engine.assessment import AssessmentError, Assessor, TrajectoryAssessment
 from engine.ct.phantom_plans import trajectory_angles
 from engine.markups import MarkupsError, read_line, write_line
 
@@ -88,7 +88,9 @@ class Priors:
 
     lateral_deg: tuple[float, float] = (30.0, 40.0)
     caudal_deg: tuple[float, float] = (20.0, 30.0)
-    entry_radius_mm: float = 8.0      # entry within this of the seed (lateral x cranio-caudal)
+    entry_radius_mm: float = 8.0      # entry up to this lateral, cranial or caudal of the seed ...
+    medial_mm: float = 2.0            # ... and at most this medial (the seed lies 3 mm lateral
+                                      # of the foramina: the entry never sits over them)
     length_mm: float = 90.0           # the screw whose safe diameter is maximised
     target_depth_mm: float = 100.0    # the plan's target lies this far along it (CT.plans.json)
 
@@ -135,10 +137,9 @@ class _Search:
     def clamp(self, x):
         lat, cau, u, w = x
         p = self.priors
-        r = float(np.hypot(u, w))
-        if r > p.entry_radius_mm:
-            u, w = u * p.entry_radius_mm / r, w * p.entry_radius_mm / r
-        return (float(np.clip(lat, *p.lateral_deg)), float(np.clip(cau, *p.caudal_deg)), u, w)
+        return (float(np.clip(lat, *p.lateral_deg)), float(np.clip(cau, *p.caudal_deg)),
+                float(np.clip(u, -p.medial_mm, p.entry_radius_mm)),
+                float(np.clip(w, -p.entry_radius_mm, p.entry_radius_mm)))
 
     def score(self, x):
         """(clearance, -angle to the aim) to maximise, and the (entry, direction) or None."""
@@ -182,26 +183,26 @@ def auto_plan(assessor: Assessor, side: str, entry_seed, aim=None, priors: Prior
               clock=time.perf_counter) -> AutoPlan:
     """The S2AI plan of ``side`` with the largest ``priors.length_mm`` safe diameter.
 
-    ``entry_seed``: a point beside the dorsal sacrum lateral to the S1-S2 foramina (LPS mm);
+    ``entry_seed``: a point beside the dorsal sacrum, ~3 mm lateral to the S1-S2 foramina
+    (LPS mm); the entry is sought up to ``priors.medial_mm`` medial of it and
+    ``priors.entry_radius_mm`` lateral, cranial or caudal, on the bone met straight anteriorly;
     ``aim``: the AIIS, which breaks ties toward aiming at it. Raises AssessmentError when
     no candidate meets bone.
     """
-    from engine.assessment import AssessmentError
-
     if side not in _SIDES:
         raise ValueError(f"side must be 'left' or 'right', not {side!r}")
     t0 = clock()
     search = _Search(assessor, side, entry_seed, aim, priors)
     p = priors
     r = p.entry_radius_mm
-    grid = [search.clamp((lat, cau, u, w))
+    grid = [(lat, cau, u, w)
             for lat in np.linspace(*p.lateral_deg, 5) for cau in np.linspace(*p.caudal_deg, 5)
-            for u in np.linspace(-r, r, 5) for w in np.linspace(-r, r, 5) if np.hypot(u, w) <= r + 1e-9]
+            for u in np.linspace(-p.medial_mm, r, 4) for w in np.linspace(-r, r, 5)]
     scored = sorted(((search.score(x)[0], x) for x in grid), key=lambda t: t[0], reverse=True)
     if not scored or not np.isfinite(scored[0][0][0]):
         raise AssessmentError(f"automatic plan ({side}): no trajectory from the seed meets bone")
     span = ((p.lateral_deg[1] - p.lateral_deg[0]) / 4, (p.caudal_deg[1] - p.caudal_deg[0]) / 4,
-            r / 2, r / 2)
+            (r + p.medial_mm) / 3, r / 2)
     best_x, best = scored[0][1], scored[0][0]
     for sc, x in scored[:3]:                    # refine the three best coarse candidates
         x, sc = _compass(search, x, sc, [s / 2 for s in span], (0.05, 0.05, 0.1, 0.1))

@@ -59,19 +59,31 @@ class TrajectoryAssessment:
         return {f"{r.length_mm:g}": round(r.max_safe_diameter_mm, 2) for r in self.results}
 
 
+def _vec3(v, what: str) -> np.ndarray:
+    a = np.asarray(v, np.float64).reshape(-1)
+    if a.shape != (3,):
+        raise AssessmentError(f"{what} must be 3 numbers (x, y, z in mm)")
+    if not np.isfinite(a).all():
+        raise AssessmentError(f"{what} must be finite numbers")
+    return a
+
+
 def unit_axis(entry, target) -> tuple[np.ndarray, np.ndarray]:
     """(entry, unit direction entry -> target) as float64; AssessmentError if degenerate."""
-    e = np.asarray(entry, np.float64).reshape(-1)
-    t = np.asarray(target, np.float64).reshape(-1)
-    if e.shape != (3,) or t.shape != (3,):
-        raise AssessmentError("entry and target must be 3 numbers (x, y, z in mm)")
-    if not (np.isfinite(e).all() and np.isfinite(t).all()):
-        raise AssessmentError("entry and target must be finite numbers")
-    d = t - e
-    norm = float(np.linalg.norm(d))
+    e, t = _vec3(entry, "entry"), _vec3(target, "target")
+    norm = float(np.linalg.norm(t - e))
     if norm < 1e-6:
         raise AssessmentError("entry and target are the same point: no direction")
-    return e, d / norm
+    return e, (t - e) / norm
+
+
+def unit_direction(direction) -> np.ndarray:
+    """``direction`` normalised; AssessmentError if it is not 3 finite numbers or is zero."""
+    n = _vec3(direction, "direction")
+    norm = float(np.linalg.norm(n))
+    if norm < 1e-9:
+        raise AssessmentError("direction must not be zero")
+    return n / norm
 
 
 class Assessor:
@@ -139,7 +151,7 @@ class Assessor:
 
     def assess_axis(self, entry, direction, lengths=None) -> TrajectoryAssessment:
         """Screws from ``entry`` along ``direction`` (normalised here)."""
-        e, n = unit_axis(entry, np.asarray(entry, np.float64) + np.asarray(direction, np.float64))
+        e, n = _vec3(entry, "entry"), unit_direction(direction)
         return TrajectoryAssessment(tuple(e), tuple(n), tuple(
             self._one(e, n, float(L)) for L in (lengths or self.lengths_mm)))
 
@@ -154,8 +166,8 @@ class Assessor:
         A tip outside bone: the first surface point ahead within ``entry_search_mm``; a tip
         in bone (drilling): where its axis entered, behind it.
         """
-        t, n = unit_axis(tip, np.asarray(tip, np.float64) + np.asarray(direction, np.float64))
-        s = K.find_entry(*self._args, t, n, min(self.step_mm, 0.25), self.entry_search_mm)
+        t, n = _vec3(tip, "tip"), unit_direction(direction)
+        s = K.find_entry(*self._args, t, n, self.step_mm, self.entry_search_mm)
         return None if math.isnan(s) else t + s * n
 
     def assess_from_tip(self, tip, direction, lengths=None) -> TrajectoryAssessment | None:

@@ -185,6 +185,8 @@ def test_bad_trajectories_are_refused(tube):
         a.assess((np.nan, 2, 3), (1, 2, 3))
     with pytest.raises(AssessmentError, match="3 numbers"):
         a.assess((1, 2), (1, 2, 3))
+    with pytest.raises(AssessmentError, match="direction must not be zero"):
+        a.assess_from_tip((1, 2, 3), (0, 0, 0))
     with pytest.raises(AssessmentError, match="exceed"):
         a.assess((0, 0, 0), (0, 0, 1), lengths=(15.0,))
     far = -(a.dmap.band_mm + a.cortex_mm)           # NaN and infinite points read as outside

@@ -8,6 +8,7 @@ import pytest
 
 from engine.assessment import Assessor, MaskParams, build_distance_map
 from engine.ct.phantom import PHANTOM_LANDMARKS, build_phantom, s2ai_entry_seed
+from engine.ct.phantom_bones import FORAMINA_DORSAL
 from engine.ct.phantom_plans import clearance_along
 from engine.markups import MARKUPS_SCHEMA, MarkupsError, read_line
 from engine.planning import (Plan, Priors, auto_plan, export_plan, export_trajectory, load_plan,
@@ -157,7 +158,11 @@ def test_automatic_plan_reaches_the_designed_corridor(phantom_assessor, side):
     assert pr.lateral_deg[0] - 1e-6 <= lat <= pr.lateral_deg[1] + 1e-6
     assert pr.caudal_deg[0] - 1e-6 <= cau <= pr.caudal_deg[1] + 1e-6
     off = np.subtract(ap.plan.entry, seed)
-    assert np.hypot(off[0], off[2]) <= pr.entry_radius_mm + 0.5        # on the dorsal sacrum near the seed
+    sign = 1.0 if side == "left" else -1.0
+    assert -pr.medial_mm - 0.5 <= sign * off[0] <= pr.entry_radius_mm + 0.5   # near the seed,
+    assert abs(off[2]) <= pr.entry_radius_mm + 0.5                             # lateral to the
+    edge = max(abs(f[1][0]) + f[2] for f in FORAMINA_DORSAL[:2])                # S1-S2 foramina
+    assert sign * ap.plan.entry[0] >= edge
     assert ap.assessment.by_length()["90"] == pytest.approx(2 * max(0.0, ap.clearance_mm), abs=0.01)
     assert ap.seconds < 10 and ap.evaluations > 100
     json.dumps(ap.to_json())
