@@ -6,8 +6,8 @@ core), its maximum safe diameter is ``2 * max(0, min d(entry + s n))`` over s in
 [``exclude_mm``, L], sampled every <= ``step_mm`` with both ends included (DESIGN.md,
 "assess"). Frames: CT (LPS) mm. An :class:`Assessor` is immutable after construction;
 any thread may query it, and the numba kernels release the GIL, so the console can run it
-off the GUI thread at the cannula's rate (~10 microseconds a query after the first,
-which compiles or loads the kernels).
+off the GUI thread at the cannula's rate (a live query, entry search and two screws, takes
+~0.1-0.3 ms after the first call of a process, which loads the compiled kernels).
 """
 
 from __future__ import annotations
