@@ -78,7 +78,8 @@ def _features(mask: np.ndarray, spacing, inside: bool) -> np.ndarray:
 
 def build_distance_map(volume, params: MaskParams, threads: int = 2, band_mm: float = BAND_MM,
                        key: dict | None = None) -> DistanceMap:
-    """Build the map of ``volume`` (seconds: a 512x512x300 CT takes ~8 s on 2 cores).
+    """Build the map of ``volume``: a 512x512x300 pelvis CT takes ~6 s of CPU on its critical
+    path on 2 cores (mask 2 s, the longer of the two EDTs 3.4 s; bench/assess_bench.py).
 
     Raises AssessmentError when the CT has no bone, or no surface (all bone).
     """
