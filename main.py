@@ -28,6 +28,7 @@ COMMANDS = {
     "autopilot": ("engine.cli.autopilot_cmd", "run a whole simulated procedure"),
     "report": ("engine.cli.report_cmd", "summary of a recorded session"),
     "record": ("engine.cli.record_cmd", "record a session on the configured tracker and C-arm, without the console"),
+    "assess": ("engine.cli.assess_cmd", "maximum safe screw diameter along a trajectory"),
 }
 
 

@@ -1,5 +1,8 @@
-"""Shared by the e2e tests: the demo config with some settings changed, checked to have taken."""
+"""Shared by the e2e tests: the demo config with some settings changed, checked to have taken
+(``demo_config``), and running ``main.py`` as a user does (``main_cli``)."""
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -36,3 +39,29 @@ def write_demo_config(path: Path, **settings) -> Path:
 @pytest.fixture(scope="session")
 def demo_config():
     return write_demo_config
+
+
+class MainCli:
+    """``run(*args, config=...)`` runs main.py; ``one_error_line(result)`` checks the exit-2 rule."""
+
+    root = ROOT
+
+    @staticmethod
+    def run(*args, config=None, timeout=180, cwd=None):
+        cmd = [sys.executable, str(ROOT / "main.py")] + (["--config", str(config)] if config else [])
+        return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True,
+                              timeout=timeout, cwd=cwd)
+
+    @staticmethod
+    def one_error_line(r) -> str:
+        """The single ``error: ...`` line of a run that must exit 2 without a traceback."""
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2, (r.returncode, r.stderr)
+        assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+        assert "Traceback" not in r.stderr
+        return lines[0]
+
+
+@pytest.fixture(scope="session")
+def main_cli():
+    return MainCli()
