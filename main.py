@@ -27,6 +27,9 @@ COMMANDS = {
     "track": ("engine.cli.track_cmd", "connect to a tracking source and report its health"),
     "autopilot": ("engine.cli.autopilot_cmd", "run a whole simulated procedure"),
     "report": ("engine.cli.report_cmd", "summary of a recorded session"),
+    "calibrate-carm": ("engine.cli.calibrate_carm_cmd", "C-arm source calibration (T_C_Source) from X-rays of a tracked sphere phantom"),
+    "calibrate-pivot": ("engine.cli.calibrate_pivot_cmd", "cannula tip (pivot) and axis (spin) calibration from tracked poses"),
+    "register-markers": ("engine.cli.register_markers_cmd", "CT-to-patient registration from the reference frame's spheres in the CT"),
 }
 
 
@@ -87,6 +90,7 @@ def _check_display() -> None:
 def main(argv=None) -> int:
     parser, modules = build_parser()
     args = parser.parse_args(argv)
+    from engine.calibration import CalibrationError
     from engine.cli import UsageError
     from engine.configschema import ConfigError
     from engine.ct.volume import CTLoadError
@@ -106,7 +110,7 @@ def main(argv=None) -> int:
 
             return run_console_autopilot(args)
         return int(modules[args.command].run(args) or 0)
-    except (UsageError, ConfigError, CTLoadError, GeometryError) as exc:
+    except (UsageError, ConfigError, CTLoadError, GeometryError, CalibrationError) as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
     except KeyboardInterrupt:

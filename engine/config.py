@@ -16,7 +16,8 @@ import numpy as np
 import yaml
 
 from engine.configschema import ConfigError, Mat4, Range, Vec3, parse_section
-from engine.geometry import RigidTransform, intrinsics
+from engine.calibration.files import CalibrationRef, check_K_detector, apply_calibration_files
+from engine.geometry import RigidTransform, intrinsics, scale_intrinsics
 
 Pos = Annotated[float, Range(0, lo_open=True)]
 NonNeg = Annotated[float, Range(0)]
@@ -33,11 +34,15 @@ class CArmModel:
     pixel_spacing_mm: Annotated[float, Range(0.01, 5.0)] = 0.194
     fov_diameter_mm: Annotated[float, Range(10, 1000)] = 298.0
     T_C_Source: Mat4 = field(default_factory=RigidTransform.identity)
+    # intrinsics of a detector_px-square image of the whole detector, when a calibration
+    # measured them (calibrate-carm --refine-k); None: from sdd_mm and pixel_spacing_mm
+    K_detector: Optional[list[list[float]]] = None
+    calibration_file: Optional[str] = None    # SOURCE.yaml (calibrate-carm): replaces the above
 
     def validate(self) -> str | None:
         if self.source_to_isocenter_mm >= self.sdd_mm:
             return "source_to_isocenter_mm: must be smaller than sdd_mm"
-        return None
+        return check_K_detector(self.K_detector)
 
     @property
     def detector_mm(self) -> float:
@@ -46,6 +51,8 @@ class CArmModel:
     def K(self, width_px: int | None = None) -> np.ndarray:
         """Intrinsics for a square image of ``width_px`` pixels covering the whole detector."""
         n = width_px or self.detector_px
+        if self.K_detector is not None:
+            return scale_intrinsics(np.asarray(self.K_detector, dtype=np.float64), n / self.detector_px)
         f = self.sdd_mm / (self.detector_mm / n)
         return intrinsics(f, (n - 1) / 2.0, (n - 1) / 2.0)
 
@@ -73,6 +80,7 @@ class ToolConfig:
     name: str = "cannula"
     tip_mm: Vec3 = (0.0, 0.0, 0.0)
     n_tool: Vec3 = (0.0, 0.0, 1.0)
+    calibration_file: Optional[str] = None    # TOOL.yaml (calibrate-pivot): replaces tip (and axis)
 
     def validate(self) -> str | None:
         n = float(np.linalg.norm(self.n_tool))
@@ -242,9 +250,10 @@ class Registration:
 
     state: Literal["known", "unknown"] = "known"
     T_P_Pre: Optional[Mat4] = None
+    file: Optional[str] = None                # REG.yaml (register-markers): replaces state and T_P_Pre
 
     def validate(self) -> str | None:
-        if self.state == "known" and self.T_P_Pre is None:
+        if self.state == "known" and self.T_P_Pre is None and not self.file:
             return "T_P_Pre: required when state is 'known'"
         return None
 
@@ -322,18 +331,26 @@ class Config:
     source_path: str = ""
     sha256: str = ""
     base_dir: str = "."
+    calibrations: tuple[CalibrationRef, ...] = ()   # the calibration files loaded (files.py)
 
     def resolve(self, p: str) -> Path:
         """A path from the config, relative to the config file's folder; ``~`` expanded."""
         q = Path(p).expanduser()
         return q if q.is_absolute() else (Path(self.base_dir) / q)
 
+    @property
+    def calibration_paths(self) -> list[str]:
+        """The calibration files in use (for the session's provenance hashes)."""
+        return [c.path for c in self.calibrations]
 
-_META = ("source_path", "sha256", "base_dir")
+
+_META = ("source_path", "sha256", "base_dir", "calibrations")
 
 
 def parse_config(data, file="<config>") -> Config:
-    """Validate a parsed YAML document into a :class:`Config` (raises ConfigError)."""
+    """Validate a parsed YAML document into a :class:`Config` (raises ConfigError). The
+    calibration files it names are read by :func:`load_config` (paths are relative to the
+    file), not here."""
     if isinstance(data, dict):
         for k in _META:
             if k in data:
@@ -362,5 +379,6 @@ def load_config(path) -> Config:
     if not isinstance(data, dict):
         raise ConfigError(p, "", "top level must be a mapping of sections")
     cfg = parse_config(data, p)
-    return dataclasses.replace(cfg, source_path=str(p), sha256=hashlib.sha256(raw).hexdigest(),
-                               base_dir=str(p.resolve().parent))
+    cfg = dataclasses.replace(cfg, source_path=str(p), sha256=hashlib.sha256(raw).hexdigest(),
+                              base_dir=str(p.resolve().parent))
+    return apply_calibration_files(cfg)

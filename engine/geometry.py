@@ -262,6 +262,20 @@ def median_pose(Rs: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return average_rotations(Rs[ang <= np.median(ang)]), np.median(ts, axis=0)
 
 
+def perturbed(T: RigidTransform, n6, noise_mm: float, noise_deg: float) -> RigidTransform:
+    """``T`` with tracker-style noise from six standard normals ``n6``: a translation whose
+    3D RMS is ``noise_mm`` and a rotation about the marker's own origin whose RMS angle is
+    ``noise_deg`` (per-axis sigma = RMS / sqrt(3))."""
+    n = np.asarray(n6, dtype=np.float64).reshape(6) / np.sqrt(3.0)
+    rv = n[3:] * noise_deg
+    ang = float(np.linalg.norm(rv))
+    R = rotation_about(rv, ang) if ang > 0 else np.eye(3)
+    m = np.eye(4)
+    m[:3, :3] = T.R @ R
+    m[:3, 3] = T.t + n[:3] * noise_mm
+    return RigidTransform(m)           # rigid by construction
+
+
 def median_transform(transforms: Sequence[RigidTransform]) -> RigidTransform:
     """:func:`median_pose` of a list of poses; used to take a shot's pose from a window."""
     ts = list(transforms)

@@ -110,7 +110,8 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     if resume:
         session = Session.open(folder, cfg, clock=clock)
     else:
-        session = Session.create(folder, cfg, ct_sha256=vol.content_hash(), clock=clock)
+        session = Session.create(folder, cfg, ct_sha256=vol.content_hash(), clock=clock,
+                                 calibration_files=cfg.calibration_paths)
     procedure = Procedure(cfg, session, xray, engine.states,
                           T_P_Pre=cfg.registration.T_P_Pre if known else None, clock=clock)
     return Stack(cfg, ct, projector, tracking, engine, xray, session, procedure, sim_or,

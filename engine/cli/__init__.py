@@ -40,3 +40,27 @@ def non_negative(text: str) -> float:
     if not (math.isfinite(x) and x >= 0):
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return x
+
+
+def output_file(text: str, suffixes: tuple[str, ...] = (".yaml", ".yml")):
+    """An output path whose folder exists and whose name ends in one of ``suffixes``
+    (a bad one is a UsageError, so nothing is computed for a file that cannot be written)."""
+    from pathlib import Path
+
+    p = Path(text)
+    if not p.name.lower().endswith(suffixes):
+        raise UsageError(f"{p}: the output must end with {' or '.join(suffixes)}")
+    if not p.parent.is_dir():
+        raise UsageError(f"{p}: folder does not exist: {p.parent}")
+    if p.is_dir():
+        raise UsageError(f"{p}: is a folder")
+    return p
+
+
+def print_json(obj) -> None:
+    """One JSON object on stdout (indented), as every ``--json`` prints it."""
+    import json
+    import sys
+
+    json.dump(obj, sys.stdout, indent=1, allow_nan=False)
+    sys.stdout.write("\n")

@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 
 from engine.config import Config
-from engine.geometry import GeometryError, RigidTransform, rotation_about
+from engine.geometry import GeometryError, RigidTransform, perturbed, rotation_about
 from engine.tracking.calibration_error import calibration_error_transform
 from engine.tracking.carm_kinematics import CArmJoints, CArmKinematics, JOINTS
 from engine.tracking.source import PoseSample, TrackingSource
@@ -139,15 +139,7 @@ class SimOR(TrackingSource):
         return self._t0 + k / self.rate_hz
 
     def _noisy(self, T: RigidTransform, n: np.ndarray) -> RigidTransform:
-        # per-axis sigma = RMS / sqrt(3); rotation about the marker's own origin
-        s = 1.0 / np.sqrt(3.0)
-        rv = n[3:] * self.noise_deg * s
-        ang = float(np.linalg.norm(rv))
-        R = rotation_about(rv, ang) if ang > 0 else np.eye(3)
-        m = np.eye(4)
-        m[:3, :3] = T.R @ R
-        m[:3, 3] = T.t + n[:3] * self.noise_mm * s
-        return RigidTransform(m)           # rigid by construction; validated again on delivery
+        return perturbed(T, n, self.noise_mm, self.noise_deg)   # validated again on delivery
 
     def _true_marker_poses(self) -> dict[str, RigidTransform]:
         c, p, t = self.markers

@@ -128,14 +128,17 @@ def detector_K(carm: CArmModel, base_shape: tuple[int, int], tf: ImageTransform,
 
     By default the base image (as the source delivers it, before ``image_to_detector``)
     spans the detector's width: its pixel is ``detector_mm / W`` and its principal point
-    the image centre; ``pixel_mm`` / ``centre`` (u, v) override that (a grabbed screen,
-    scaled by its FOV circle). The crop/flip/rotation move the principal point, the scale
+    the image centre, unless the C-arm's calibration measured ``K_detector``; ``pixel_mm`` /
+    ``centre`` (u, v) override that (a grabbed screen, scaled by its FOV circle). The crop/flip/rotation move the principal point, the scale
     multiplies f.
     """
     h, w = base_shape[:2]
     px = carm.detector_mm / w if pixel_mm is None else float(pixel_mm)
     f = carm.sdd_mm / px * tf.scale
     c0 = [(w - 1) / 2.0, (h - 1) / 2.0] if centre is None else list(centre)
+    if carm.K_detector is not None and pixel_mm is None and centre is None:
+        Kc = carm.K(w)                     # a calibrated K (calibrate-carm --refine-k) wins
+        f, c0 = Kc[0, 0] * tf.scale, [Kc[0, 2], Kc[1, 2] + (h - w) / 2.0]
     c = apply_to_points([c0], tf, (h, w))[0]
     return np.array([[f, 0.0, c[0]], [0.0, f, c[1]], [0.0, 0.0, 1.0]])
 
