@@ -13,9 +13,8 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional
 
 import numpy as np
-import yaml
 
-from engine.configschema import ConfigError, Mat4, Range, Vec3, parse_section
+from engine.configschema import ConfigError, Mat4, Range, Vec3, parse_section, read_yaml_file
 from engine.calibration.files import CalibrationRef, check_K_detector, apply_calibration_files
 from engine.geometry import RigidTransform, intrinsics, scale_intrinsics
 
@@ -361,19 +360,7 @@ def parse_config(data, file="<config>") -> Config:
 def load_config(path) -> Config:
     """Read and validate a YAML config file. Raises ConfigError with file, key and reason."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise ConfigError(p, "", f"cannot read ({exc.strerror or exc})") from None
-    try:
-        data = yaml.safe_load(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ConfigError(p, "", "not UTF-8 text") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "invalid YAML"
-        raise ConfigError(p, "", f"{where}{problem}") from None
+    raw, data = read_yaml_file(p)
     if data is None:
         data = {}
     if not isinstance(data, dict):

@@ -163,3 +163,25 @@ def parse_section(data: Any, cls, prefix: str, file):
             raise ConfigError(file, f"{prefix}.{sub}" if prefix else sub, text)
     return obj
 
+
+
+def read_yaml_file(path) -> tuple[bytes, object]:
+    """(raw bytes, parsed document) of a YAML file (safe loader); ConfigError(file, "", reason)
+    for an unreadable file, non-UTF-8 text or a syntax error (with its line)."""
+    import yaml
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(p, "", f"cannot read ({exc.strerror or exc})") from None
+    try:
+        return raw, yaml.safe_load(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(p, "", "not UTF-8 text") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(p, "", f"{where}{problem}") from None

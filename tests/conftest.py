@@ -52,3 +52,43 @@ def no_leaked_threads():
         time.sleep(0.01)
     assert not extra, f"test leaked threads: {[t.name for t in extra]}"
 
+
+
+def _schema_errors(value, schema, path="$"):
+    """The subset of JSON schema our schemas use: type, const, enum, required, properties,
+    additionalProperties, items."""
+    py = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None),
+          "integer": int, "number": (int, float)}
+    t = schema.get("type")
+    if t:
+        types = [t] if isinstance(t, str) else t
+        if not any(isinstance(value, py[x]) and not (x in ("integer", "number") and isinstance(value, bool))
+                   for x in types):
+            return [f"{path}: {value!r} is not {t}"]
+    if "const" in schema and value != schema["const"]:
+        return [f"{path}: {value!r} != {schema['const']!r}"]
+    if "enum" in schema and value not in schema["enum"]:
+        return [f"{path}: {value!r} not in {schema['enum']}"]
+    errs = []
+    if isinstance(value, dict):
+        errs += [f"{path}: missing {k}" for k in schema.get("required", []) if k not in value]
+        for k, v in value.items():
+            sub = schema.get("properties", {}).get(k, schema.get("additionalProperties"))
+            if isinstance(sub, dict):
+                errs += _schema_errors(v, sub, f"{path}.{k}")
+    if isinstance(value, list) and isinstance(schema.get("items"), dict):
+        for i, v in enumerate(value):
+            errs += _schema_errors(v, schema["items"], f"{path}[{i}]")
+    return errs
+
+
+@pytest.fixture(scope="session")
+def check_schema():
+    """``check_schema(obj, "name")``: assert ``obj`` follows resources/schemas/name.schema.json."""
+    import json
+
+    def check(obj, name):
+        schema = json.loads((ROOT / "resources" / "schemas" / f"{name}.schema.json").read_text())
+        errs = _schema_errors(obj, schema)
+        assert not errs, errs
+    return check

@@ -23,3 +23,20 @@ class CalibrationError(ValueError):
         self.what = str(what)
         self.reason = reason
         super().__init__(f"{self.what}: {reason}")
+
+
+def read_json(path) -> dict:
+    """A JSON object from ``path``; CalibrationError(path, reason) when unreadable or not one."""
+    import json
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CalibrationError(p, f"cannot read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CalibrationError(p, f"not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise CalibrationError(p, "must be a JSON object")
+    return data

@@ -5,13 +5,17 @@ brighter than their surroundings; ``polarity="auto"`` picks the one with round b
 background (a heel-effect gradient, a base plate) may vary across the image as long as it is
 smooth over a few shadow diameters.
 
-Found with OpenCV: a difference of Gaussians (a band-pass matched to the expected shadow
-size, blind to smooth backgrounds) thresholded at ``min_snr`` times its noise, then connected
-components; a component is a sphere shadow when its size is in the expected range and it is
-round (axis ratio, fill). Centres are the intensity-weighted centroid above a plane fitted to
-the surrounding ring (sub-pixel; the perspective offset between a ball's shadow centre
-and its centre's projection, ~(r/z)^2 of the distance from the principal point, is below
-0.1 px for an 11.5 mm ball at 600 mm). Pixels (u, v) = (column, row). Any thread.
+Found with OpenCV: a difference of Gaussians over the FOV only (normalised convolution, so
+its edge makes no ridge; a band-pass matched to the expected shadow size, searched per octave
+of the expected range and then again at the size seen, blind to smooth backgrounds); its
+local maxima above ``min_snr`` times its noise are candidates (two touching shadows are two
+maxima), each measured at 40 % of its peak. A candidate is a sphere shadow when its size is in
+range and it is round (axis ratio, fill); one touching the FOV edge with a sphere's contrast
+is "cut". Centres are the intensity-weighted centroid above a plane fitted to the ring around
+it (sub-pixel). The attenuation centroid of a ball's shadow is not exactly the projection of
+its centre: the difference is radial, ~(r/z)^2 of the distance from the principal point, and
+the calibration absorbs it as ~0.07 mm of source depth (``bench/calibration_bench.py``).
+Pixels (u, v) = (column, row). Any thread.
 """
 
 from __future__ import annotations
@@ -103,6 +107,8 @@ def detect_fov(img: np.ndarray) -> tuple[float, float, float] | None:
 
 def _inside(shape, fov, shrink: float = 0.0) -> np.ndarray:
     h, w = shape
+    if fov is None and shrink <= 0:
+        return np.ones(shape, bool)
     if fov is None:
         m = np.zeros(shape, bool)
         s = int(np.ceil(shrink))
@@ -122,9 +128,10 @@ def _filled(img: np.ndarray, inside: np.ndarray) -> np.ndarray:
     return img[idx[0], idx[1]]
 
 
-def _centroid(fg: np.ndarray, u: float, v: float, R: float, others: np.ndarray) -> tuple[float, float]:
+def _centroid(fg: np.ndarray, u: float, v: float, R: float, others) -> tuple[float, float]:
     """Intensity-weighted centroid in a disc of 1.25 R above a plane fitted to the ring
-    1.5-2 R around it (what a gradient leaves would pull the centroid), iterated."""
+    1.5-2 R around it (what a gradient leaves would pull the centroid), iterated. Pixels
+    within 1.1 radii of ``others`` (other shadows' (u, v, R)) are left out of both."""
     h, w = fg.shape
     for _ in range(5):
         r_out = 2.0 * R
@@ -133,8 +140,11 @@ def _centroid(fg: np.ndarray, u: float, v: float, R: float, others: np.ndarray) 
         vv, uu = np.mgrid[v0:v1, u0:u1]
         d2 = (uu - u) ** 2 + (vv - v) ** 2
         patch = fg[v0:v1, u0:u1].astype(np.float64)
-        ring = (d2 >= (1.5 * R) ** 2) & (d2 <= r_out ** 2) & ~others[v0:v1, u0:u1]
-        disc = (d2 <= (1.25 * R) ** 2) & ~others[v0:v1, u0:u1]
+        free = np.ones(patch.shape, bool)
+        for ou, ov, oR in others:
+            free &= (uu - ou) ** 2 + (vv - ov) ** 2 > (1.1 * oR) ** 2
+        ring = (d2 >= (1.5 * R) ** 2) & (d2 <= r_out ** 2) & free
+        disc = (d2 <= (1.25 * R) ** 2) & free
         plane = np.zeros(int(disc.sum()))
         if ring.sum() > 10:
             A = np.column_stack([uu[ring] - u, vv[ring] - v, np.ones(int(ring.sum()))])
@@ -152,12 +162,6 @@ def _centroid(fg: np.ndarray, u: float, v: float, R: float, others: np.ndarray) 
     return u, v
 
 
-def _disc(shape, u, v, r) -> np.ndarray:
-    h, w = shape
-    yy, xx = np.ogrid[:h, :w]
-    return (xx - u) ** 2 + (yy - v) ** 2 <= r * r
-
-
 def _core(dog, pu: int, pv: int, r_hi: float):
     """The connected region >= 40 % of the local maximum (pu, pv) of ``dog`` around it:
     (mask, (x0, y0) of the mask's window, peak)."""
@@ -172,21 +176,43 @@ def _core(dog, pu: int, pv: int, r_hi: float):
     return lab == lab[pv - y0, pu - x0], (x0, y0), peak
 
 
-def _shadows(fg, inside, edge_ring, r_lo, r_hi, min_snr):
-    """Round shadows of one polarity (``fg`` = the image signed so shadows are positive):
-    (blobs, cut, rejected, score, noise). Candidates are the local maxima of a difference of
-    Gaussians above ``min_snr`` times its noise (two touching shadows are two maxima)."""
+def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur; wide ones on a downsampled copy (the result is smooth anyway)."""
     import cv2
-    from scipy import ndimage as ndi
 
+    k = int(sigma // 4)
+    if k < 2:
+        return cv2.GaussianBlur(a, (0, 0), sigmaX=sigma)
+    h, w = a.shape
+    small = cv2.resize(a, (max(4, w // k), max(4, h // k)), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigmaX=sigma / k)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _dog(img: np.ndarray, inside: np.ndarray, r_lo: float, r_hi: float) -> np.ndarray:
+    """Difference of Gaussians tuned to shadows of radius r_lo..r_hi, by normalised
+    convolution over the FOV only (its edge makes no ridge); 0 outside."""
     s1 = max(0.7, 0.2 * r_lo)
     s2 = max(3.0 * s1, 1.5 * r_hi)
-    dog = cv2.GaussianBlur(fg, (0, 0), sigmaX=s1) - cv2.GaussianBlur(fg, (0, 0), sigmaX=s2)
+    m = inside.astype(np.float32)
+    fm = np.where(inside, img, 0.0).astype(np.float32)
+    dog = [_blur(fm, s) / np.maximum(_blur(m, s), 1e-6) for s in (s1, s2)]
+    return np.where(inside, dog[0] - dog[1], 0.0).astype(np.float32)
+
+
+def _shadows(fg, dog, inside, edge_ring, r_lo, r_hi, min_snr):
+    """Round shadows of one polarity (``fg`` = the image signed so shadows are positive,
+    ``dog`` its band-pass): (blobs, cut, rejected, score, noise). Candidates are the local
+    maxima of ``dog`` above ``min_snr`` times its noise (two touching shadows are two maxima)."""
+    import cv2
+
     vals = dog[inside]
+    sample = vals[::7]                                   # a sample is enough for the MAD
     # floor: a noise-free image (synthetic) still gets a threshold at a few % of the peak
-    noise = max(float(1.4826 * np.median(np.abs(vals - np.median(vals)))), 0.01 * float(vals.max()), 1e-9)
+    noise = max(float(1.4826 * np.median(np.abs(sample - np.median(sample)))), 0.01 * float(vals.max()), 1e-9)
     size = 2 * int(max(1.0, 0.6 * r_lo)) + 1
-    peaks = (dog == ndi.maximum_filter(dog, size=size)) & (dog > min_snr * noise) & inside
+    local_max = cv2.dilate(dog, np.ones((size, size), np.uint8))
+    peaks = (dog >= local_max) & (dog > min_snr * noise) & inside
     cand, cut, rejected, cores = [], [], [], []
     for pv, pu in sorted(zip(*np.nonzero(peaks)), key=lambda p: -dog[p]):
         if any(c[pv - y0, pu - x0] for c, (x0, y0) in cores
@@ -202,13 +228,14 @@ def _shadows(fg, inside, edge_ring, r_lo, r_hi, min_snr):
         uu, vv = uu + x0, vv + y0
         cu, cv = float(uu.mean()), float(vv.mean())
         where = f"({cu:.0f}, {cv:.0f})"
+        if edge_ring[vv, uu].any():
+            if R <= 1.5 * r_hi:
+                cut.append((cu, cv, peak))
+            continue
         if not (0.6 * r_lo <= R <= 1.5 * r_hi):
             if 1.5 * r_hi < R < 4 * r_hi:
                 rejected.append(f"shadow at {where} too large for a sphere "
                                 f"(radius {R:.0f} px, expected {r_lo:.0f}-{r_hi:.0f})")
-            continue
-        if (~inside[vv, uu] | edge_ring[vv, uu]).any():
-            cut.append((cu, cv))
             continue
         ev = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(np.vstack([uu, vv]).astype(float))), 1e-12))
         roundness = float(ev[0] / ev[1])
@@ -218,15 +245,11 @@ def _shadows(fg, inside, edge_ring, r_lo, r_hi, min_snr):
                             f"{fill:.2f}): two shadows overlapping?")
             continue
         cand.append(Blob(cu, cv, float(R), peak / noise))
-    taken = np.zeros(fg.shape, bool)
-    for b in cand:
-        taken |= _disc(fg.shape, b.u, b.v, 1.1 * b.radius_px)
-    blobs = []
-    for b in cand:
-        others = taken & ~_disc(fg.shape, b.u, b.v, 1.2 * b.radius_px)
-        u, v = _centroid(fg, b.u, b.v, b.radius_px, others)
-        blobs.append(Blob(u, v, b.radius_px, b.snr))
-    blobs.sort(key=lambda b: -b.snr)
+    blobs = sorted(cand, key=lambda b: -b.snr)
+    if blobs:    # a cut shadow has a sphere's contrast, not a dark corner's or a ripple's
+        typical = float(np.median([b.snr for b in blobs])) * noise
+        cut = [c for c in cut if c[2] >= 0.5 * typical]
+    cut = [(u, v) for u, v, _ in cut]
     score = sum(b.snr for b in blobs) + min_snr * len(cut)
     return tuple(blobs), tuple(cut), tuple(rejected), score, noise
 
@@ -262,15 +285,24 @@ def find_sphere_shadows(image, radius_px: tuple[float, float], *, fov="auto",
         if hi > lo:
             pol, res = _best_polarity(filled, inside, edge_ring, lo, hi, min_snr, pol)
     blobs, cut, rejected, _, noise = res
-    return BlobDetection(blobs, cut, rejected, circle, pol, noise)
+    fg = -filled if pol == "dark" else filled
+    refined = []
+    for b in blobs:
+        others = [(o.u, o.v, o.radius_px) for o in blobs if o is not b
+                  and np.hypot(o.u - b.u, o.v - b.v) < 2.0 * b.radius_px + 1.1 * o.radius_px]
+        u, v = _centroid(fg, b.u, b.v, b.radius_px, others)
+        refined.append(Blob(u, v, b.radius_px, b.snr))
+    return BlobDetection(tuple(refined), cut, rejected, circle, pol, noise)
 
 
 def _best_polarity(filled, inside, edge_ring, r_lo, r_hi, min_snr, polarity):
     """(polarity, _shadows result) of the polarity whose round shadows are stronger."""
+    dog = _dog(filled, inside, r_lo, r_hi)
     best = None
     for pol in (("dark", "bright") if polarity == "auto" else (polarity,)):
-        fg = (-filled if pol == "dark" else filled).astype(np.float32)
-        res = _shadows(fg, inside, edge_ring, r_lo, r_hi, min_snr)
+        sign = -1.0 if pol == "dark" else 1.0
+        res = _shadows((sign * filled).astype(np.float32), sign * dog, inside, edge_ring,
+                       r_lo, r_hi, min_snr)
         if best is None or res[3] > best[1][3]:
             best = (pol, res)
     return best

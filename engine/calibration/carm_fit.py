@@ -108,7 +108,6 @@ def joint_fit(T0: RigidTransform, K0, T_C_Cali_list, spheres_Cali, uv_list, refi
     reprojection error of the result (no corrections).
     """
     from scipy.optimize import least_squares
-    from scipy.sparse import lil_matrix
     from scipy.spatial.transform import Rotation
 
     K0 = np.asarray(K0, dtype=np.float64)
@@ -160,16 +159,11 @@ def joint_fit(T0: RigidTransform, K0, T_C_Cali_list, spheres_Cali, uv_list, refi
     scale[6:n_glob] = 10.0
     if bundle:
         scale[n_glob:] = np.tile([s_rot] * 6 + [s_tr] * 3, n_shots)
-        sp = lil_matrix((2 * len(uv) + per * n_shots, n), dtype=int)
-        sp[:2 * len(uv), :n_glob] = 1
-        for k in range(n_shots):
-            sp[2 * m * k: 2 * m * (k + 1), n_glob + per * k: n_glob + per * (k + 1)] = 1
-        sp[2 * len(uv):, n_glob:] = np.eye(per * n_shots, dtype=int)
-        sol = least_squares(resid, np.zeros(n), method="trf", x_scale=scale, jac_sparsity=sp)
-        J = sol.jac.toarray()
-    else:
-        sol = least_squares(resid, np.zeros(n), method="lm", x_scale=scale)
-        J = sol.jac
+    # dense Levenberg-Marquardt: ~100 parameters; a wrong f hides in the source depth, a
+    # long valley that the sparse trust-region solver crawls along (hundreds of Jacobians)
+    m_res = 2 * len(uv) + (per * n_shots if bundle else 0)
+    sol = least_squares(resid, np.zeros(n), method="lm" if m_res >= n else "trf", x_scale=scale)
+    J = sol.jac
     r = image_resid(sol.x, np.concatenate(X_plain)).reshape(-1, 2)
     per_point = np.sum(r ** 2, axis=1)
     shot_rms = tuple(float(np.sqrt(c.mean())) for c in per_point.reshape(n_shots, m))

@@ -10,13 +10,12 @@ Any thread (file I/O).
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from engine.calibration import CalibrationError
+from engine.calibration import CalibrationError, read_json
 from engine.calibration.carm import CalibrationPhantom
 from engine.geometry import GeometryError, RigidTransform, validate_intrinsics
 
@@ -35,18 +34,6 @@ class ShotsFolder:
     sha256: str
 
 
-def _json(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise CalibrationError(path, f"cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CalibrationError(path, f"not valid JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise CalibrationError(path, "must be a JSON object")
-    return data
-
-
 def _pose(d: dict, key: str, path: Path) -> RigidTransform:
     if key not in d:
         raise CalibrationError(path, f"missing {key!r} (a 4x4 matrix)")
@@ -58,7 +45,7 @@ def _pose(d: dict, key: str, path: Path) -> RigidTransform:
 
 def read_phantom(path: Path) -> tuple[CalibrationPhantom, np.ndarray, object]:
     """``phantom.json``: (phantom, K, fov) with fov "auto" unless the file gives a circle."""
-    d = _json(path)
+    d = read_json(path)
     for k in ("K", "spheres_mm", "sphere_diameter_mm"):
         if k not in d:
             raise CalibrationError(path, f"missing {k!r}")
@@ -111,7 +98,7 @@ def read_shots_folder(folder) -> ShotsFolder:
         meta = png.with_suffix(".json")
         if not meta.is_file():
             raise CalibrationError(png, f"no {meta.name} beside it (T_S_Cali, T_S_C)")
-        d = _json(meta)
+        d = read_json(meta)
         T_S_Cali, T_S_C = _pose(d, "T_S_Cali", meta), _pose(d, "T_S_C", meta)
         img = read_image(png)
         if shape is not None and img.shape != shape:

@@ -28,7 +28,7 @@ from typing import Literal, Optional
 import numpy as np
 import yaml
 
-from engine.configschema import ConfigError, Mat4, Vec3, parse_section
+from engine.configschema import ConfigError, Mat4, Vec3, parse_section, read_yaml_file
 from engine.geometry import GeometryError, RigidTransform, validate_intrinsics
 
 HEADER = "# {what}, written by `python main.py {command}`. Research use only - not for clinical use.\n" \
@@ -87,16 +87,7 @@ def check_K_detector(K) -> str | None:
 def read_calibration_file(path, section: str):
     """``(values dataclass, record dict, sha256)`` of a calibration file for ``section``."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise ConfigError(p, "", f"cannot read ({exc.strerror or exc})") from None
-    try:
-        data = yaml.safe_load(raw.decode("utf-8"))
-    except (UnicodeDecodeError, yaml.YAMLError) as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        raise ConfigError(p, "", f"{where}not a valid YAML file") from None
+    raw, data = read_yaml_file(p)
     if not isinstance(data, dict) or set(data) != {section}:
         found = ", ".join(map(str, data)) if isinstance(data, dict) else type(data).__name__
         raise ConfigError(p, "", f"must hold exactly one section {section!r}, found: {found or 'nothing'}")

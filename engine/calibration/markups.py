@@ -6,24 +6,18 @@ points whose ``positionStatus`` is not "defined" are skipped. Any thread (file I
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from engine.calibration import CalibrationError
+from engine.calibration import CalibrationError, read_json
 
 
 def read_fiducials(path) -> tuple[list[str], np.ndarray]:
     """(labels, points (N, 3) LPS mm) of every Fiducial markup in the file."""
     p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise CalibrationError(p, f"cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CalibrationError(p, f"not valid JSON ({exc})") from None
-    markups = data.get("markups") if isinstance(data, dict) else None
+    data = read_json(p)
+    markups = data.get("markups")
     if not isinstance(markups, list):
         raise CalibrationError(p, 'not a Slicer markups file (no "markups" list)')
     labels, pts = [], []

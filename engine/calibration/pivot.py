@@ -52,6 +52,18 @@ def rotation_spread_deg(R: np.ndarray) -> float:
     return float(max(rotation_angles_deg(R[i], R[i + 1:]).max() for i in range(len(R) - 1)))
 
 
+def _enough(poses, what: str, min_poses: int, min_spread_deg: float, problem: str, advice: str):
+    """(R, t, spread) of ``poses``, or CalibrationError when too few or too little rotation."""
+    R, t = _stack(poses, what)
+    if len(R) < min_poses:
+        raise CalibrationError(what, f"{len(R)} poses, at least {min_poses} needed")
+    spread = rotation_spread_deg(R)
+    if spread < min_spread_deg:
+        raise CalibrationError(what, f"{problem} {spread:.1f} deg, at least {min_spread_deg:g} deg "
+                                     f"needed ({advice})")
+    return R, t, spread
+
+
 def _axis_ratio(R: np.ndarray) -> float:
     """How far the relative rotations are from sharing one axis: the second over the first
     singular value of their angle-weighted axes (0: one axis only)."""
@@ -83,15 +95,10 @@ class PivotResult:
 def pivot_calibration(poses, *, min_spread_deg: float = MIN_SPREAD_DEG, outlier_factor: float = 3.0,
                       min_poses: int = MIN_POSES) -> PivotResult:
     """Tip and pivot point from tracked tool poses ``T_S_T`` (see the module docstring)."""
-    R, t = _stack(poses, "pivot")
+    R, t, spread = _enough(poses, "pivot", min_poses, min_spread_deg,
+                           "the tool did not rotate enough: orientation spread",
+                           "tilt it further around the divot")
     n = len(R)
-    if n < min_poses:
-        raise CalibrationError("pivot", f"{n} poses, at least {min_poses} needed")
-    spread = rotation_spread_deg(R)
-    if spread < min_spread_deg:
-        raise CalibrationError("pivot", f"the tool did not rotate enough: orientation spread "
-                                        f"{spread:.1f} deg, at least {min_spread_deg:g} deg needed "
-                                        f"(tilt it further around the divot)")
     ratio = _axis_ratio(R)
     if ratio < ONE_AXIS_RATIO:
         raise CalibrationError("pivot", f"the tool rotated about one axis only (axis spread ratio "
@@ -130,14 +137,10 @@ class SpinResult:
 def spin_calibration(poses, tip_mm=None, *, min_spread_deg: float = MIN_SPREAD_DEG,
                      min_poses: int = MIN_POSES) -> SpinResult:
     """``n_tool`` from poses turning about the shaft; oriented by ``tip_mm`` when given."""
-    R, t = _stack(poses, "spin")
+    R, t, spread = _enough(poses, "spin", min_poses, min_spread_deg,
+                           "the tool did not turn enough about its shaft: spread",
+                           "turn it further, tip in the divot")
     n = len(R)
-    if n < min_poses:
-        raise CalibrationError("spin", f"{n} poses, at least {min_poses} needed")
-    spread = rotation_spread_deg(R)
-    if spread < min_spread_deg:
-        raise CalibrationError("spin", f"the tool did not turn enough about its shaft: spread "
-                                       f"{spread:.1f} deg, at least {min_spread_deg:g} deg needed")
     i, j = np.triu_indices(n, 1)
     M = np.einsum("nki,nkj->nij", R[j], R[i]) - np.eye(3)               # R_j^T R_i - I
     axis = np.linalg.svd(M.reshape(-1, 3))[2][-1]

@@ -121,10 +121,12 @@ def render_shot(K, width: int, height: int, T_Source_Cali: RigidTransform, spher
 
 
 def calibration_poses(n: int = 9, seed: int = 0, source_to_isocenter_mm: float = 600.0,
-                      T_C_Source: RigidTransform | None = None):
+                      T_C_Source: RigidTransform | None = None, valid=None):
     """True (T_S_Cali, T_S_C, T_S_Source) for ``n`` shots: orbital -35..35 and angular
     -25..25 degrees spread over the shots (a 3x3 grid for 9), the phantom near the
-    isocentre at room (0, 0, 1000) mm, shifted <= 15 mm and turned <= 12 degrees per shot."""
+    isocentre at room (0, 0, 1000) mm, shifted <= 15 mm and turned <= 12 degrees per shot.
+    ``valid(T_Source_Cali) -> bool`` redraws the phantom's placement until it holds (as an
+    operator re-places a phantom whose spheres overlap or leave the image)."""
     from engine.tracking.carm_kinematics import CArmJoints, CArmKinematics
 
     rng = np.random.default_rng([seed, 0xCA11])
@@ -139,8 +141,11 @@ def calibration_poses(n: int = 9, seed: int = 0, source_to_isocenter_mm: float =
         o, a = grid[k]
         j = CArmJoints(orbital=float(o + rng.uniform(-3, 3)), angular=float(a + rng.uniform(-3, 3)))
         T_S_Source = kin.source_pose(j)
-        turn = rotation_about(rng.standard_normal(3), float(rng.uniform(0, 12)))
-        T_S_Cali = RigidTransform.from_rt(turn, base.t + rng.uniform(-15, 15, 3))
+        for _ in range(100):
+            turn = rotation_about(rng.standard_normal(3), float(rng.uniform(0, 12)))
+            T_S_Cali = RigidTransform.from_rt(turn, base.t + rng.uniform(-15, 15, 3))
+            if valid is None or valid(T_S_Source.inverse() @ T_S_Cali):
+                break
         out.append((T_S_Cali, T_S_Source @ T_C_Source.inverse(), T_S_Source))
     return out
 
@@ -157,7 +162,16 @@ def make_calibration(n_shots: int = 9, *, image_px: int = 384, seed: int = 0,
     f = sdd_mm / (detector_mm / image_px)
     K = intrinsics(f, (image_px - 1) / 2.0, (image_px - 1) / 2.0)
     rng = np.random.default_rng([seed, 0x5407])
-    poses = poses or calibration_poses(n_shots, seed, source_to_isocenter_mm, T_C_Source)
+    r_fov = style.fov_fraction * image_px / 2.0 if style.fov_fraction > 0 else image_px / 2.0
+
+    def valid(T_Source_Cali) -> bool:      # every shadow well inside the FOV, none touching
+        c = T_Source_Cali @ np.asarray(spheres_mm, dtype=np.float64)
+        uv = (c @ K.T)[:, :2] / c[:, 2:3]
+        r_px = f * diameter_mm / 2.0 / c[:, 2]
+        d = np.linalg.norm(uv[:, None] - uv[None], axis=2) + np.eye(len(c)) * 1e9
+        return bool(np.all(np.hypot(*(uv - K[:2, 2]).T) + r_px < 0.9 * r_fov)
+                    and d.min() > 3.0 * r_px.max())
+    poses = poses or calibration_poses(n_shots, seed, source_to_isocenter_mm, T_C_Source, valid)
     shots, truth = [], []
     for i, (T_S_Cali, T_S_C, T_S_Source) in enumerate(poses, start=1):
         img = render_shot(K, image_px, image_px, T_S_Source.inverse() @ T_S_Cali, spheres_mm,

@@ -26,21 +26,14 @@ def add_arguments(p) -> None:
 
 
 def _load(path) -> dict:
-    import json
-    from pathlib import Path
+    from engine.calibration import read_json
 
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UsageError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UsageError(f"{p}: not valid JSON ({exc})") from None
-    if not isinstance(data, dict) or "T_S_T" not in data:
-        raise UsageError(f'{p}: must be a JSON object with "T_S_T": [4x4, ...]')
+    data = read_json(path)
+    if "T_S_T" not in data:
+        raise UsageError(f'{path}: must be a JSON object with "T_S_T": [4x4, ...]')
     unknown = set(data) - {"T_S_T", "spin", "check"}
     if unknown:
-        raise UsageError(f"{p}: unknown key(s) {', '.join(sorted(unknown))} (T_S_T, spin, check)")
+        raise UsageError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (T_S_T, spin, check)")
     return data
 
 

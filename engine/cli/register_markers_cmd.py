@@ -27,7 +27,6 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     import hashlib
-    import json
     import sys
     from pathlib import Path
 
@@ -40,19 +39,15 @@ def run(args) -> int:
     out = output_file(args.out)
     if not np.isfinite(args.threshold_hu):
         raise UsageError(f"--threshold-hu must be a number, got {args.threshold_hu}")
+    from engine.calibration import read_json
+
     mp = Path(args.marker)
-    try:
-        raw = mp.read_bytes()
-        marker = json.loads(raw.decode("utf-8"))
-    except OSError as exc:
-        raise UsageError(f"{mp}: cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UsageError(f"{mp}: not valid JSON ({exc})") from None
+    marker = read_json(mp)
     volume = load_ct(args.ct, nrrd_space=args.cfg.ct.nrrd_space)
     reg = register_markers(volume, marker, threshold_hu=args.threshold_hu)
     record = base_record("markers", fre_mm=round(reg.fre_mm, 4), spheres=len(reg.partner),
                          warnings=list(reg.warnings), ct_sha256=volume.content_hash(),
-                         marker_sha256=hashlib.sha256(raw).hexdigest())
+                         marker_sha256=hashlib.sha256(mp.read_bytes()).hexdigest())
     write_calibration_file(out, "registration", {"state": "known", "T_P_Pre": reg.T_P_Pre}, record,
                            what="CT-to-patient registration", command="register-markers")
     if args.json:
