@@ -3,7 +3,8 @@
 1. Threshold at ``threshold_hu`` (the spheres are radio-opaque; bone cortex and metal pass
    too), then keep the *cores*: voxels at least half a radius (mm, anisotropic spacing
    respected) inside the thresholded region, labelled with ``scipy.ndimage.label``. A rod or
-   a cortex thinner than the sphere has no core, or a long one; a 2 mm skin marker none.
+   a cortex thinner than the sphere has no core; a thicker rod a long one (refused as
+   elongated); bone or a larger ball a large one (refused); a 2 mm skin marker none.
 2. Each core is measured: the surface is found along 200 rays from its centre (the half-way
    level between the inside and the surrounding HU, trilinear), and a sphere is fitted to the
    surface points with outliers (where a post or rod leaves the sphere) dropped. Kept when the
@@ -127,11 +128,17 @@ def find_spheres(volume, diameter_mm: float, *, threshold_hu: float = 1000.0,
         idx = np.argwhere(labels[sl] == k + 1) + [s.start for s in sl]
         centre = volume.index_to_lps(idx.mean(axis=0))
         where = "(" + ", ".join(f"{v:.0f}" for v in centre) + ")"
+        xyz = volume.index_to_lps(idx)
         if sizes[k] * voxel_mm3 > core_max:
-            ext = np.ptp(volume.index_to_lps(idx), axis=0).max()
-            rejected.append(f"object at {where} mm is {ext:.0f} mm across: larger than a "
-                            f"{diameter_mm:g} mm sphere (bone, a rod?)")
+            rejected.append(f"object at {where} mm is {np.ptp(xyz, axis=0).max():.0f} mm across: "
+                            f"larger than a {diameter_mm:g} mm sphere (bone?)")
             continue
+        if len(xyz) > 3:     # a sphere's core is a ball of ~r across; a rod's is a line
+            axis = np.linalg.svd(xyz - xyz.mean(axis=0), full_matrices=False)[2][0]
+            length = float(np.ptp(xyz @ axis))
+            if length > 1.5 * r + 2.0 * float(volume.spacing.max()):
+                rejected.append(f"object at {where} mm is elongated ({length + r:.0f} mm long): a rod?")
+                continue
         m = measure_sphere(volume, centre, r)
         if m is None:
             rejected.append(f"object at {where} mm has no sphere surface")
