@@ -54,9 +54,16 @@ def no_leaked_threads():
 
 
 
-def _schema_errors(value, schema, path="$"):
-    """The subset of JSON schema our schemas use: type, const, enum, required, properties,
-    additionalProperties, items."""
+def _schema_errors(value, schema, root=None, path="$"):
+    """The JSON schema our schemas use: type, const, enum, required, properties,
+    additionalProperties, propertyNames, items, $ref (to root's $defs), oneOf. Returns the
+    problems as "path: what" lines (empty when ``value`` conforms)."""
+    root = root or schema
+    if "$ref" in schema:
+        schema = root["$defs"][schema["$ref"].split("/")[-1]]
+    if "oneOf" in schema:
+        n_ok = sum(not _schema_errors(value, s, root, path) for s in schema["oneOf"])
+        return [] if n_ok == 1 else [f"{path}: matches {n_ok} of oneOf"]
     py = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None),
           "integer": int, "number": (int, float)}
     t = schema.get("type")
@@ -75,11 +82,19 @@ def _schema_errors(value, schema, path="$"):
         for k, v in value.items():
             sub = schema.get("properties", {}).get(k, schema.get("additionalProperties"))
             if isinstance(sub, dict):
-                errs += _schema_errors(v, sub, f"{path}.{k}")
+                errs += _schema_errors(v, sub, root, f"{path}.{k}")
+        if "propertyNames" in schema:
+            errs += [f"{path}: key {k}" for k in value if k not in schema["propertyNames"]["enum"]]
     if isinstance(value, list) and isinstance(schema.get("items"), dict):
         for i, v in enumerate(value):
-            errs += _schema_errors(v, schema["items"], f"{path}[{i}]")
+            errs += _schema_errors(v, schema["items"], root, f"{path}[{i}]")
     return errs
+
+
+@pytest.fixture(scope="session")
+def schema_errors():
+    """``schema_errors(obj, schema_dict)``: the list of ways ``obj`` breaks the schema."""
+    return _schema_errors
 
 
 @pytest.fixture(scope="session")

@@ -91,38 +91,6 @@ def report(session_dir):
     return build_report(Session.open(session_dir, readonly=True))
 
 
-def check_schema(value, schema, path="$"):
-    """A small JSON-schema check (type, const, enum, required, properties, $ref, oneOf)."""
-    if "$ref" in schema:
-        schema = SCHEMA["$defs"][schema["$ref"].split("/")[-1]]
-    if "oneOf" in schema:
-        errs = [e for s in schema["oneOf"] for e in [check_schema(value, s, path)] if e]
-        assert len(errs) == len(schema["oneOf"]) - 1, (path, errs)
-        return []
-    types = schema.get("type")
-    if types:
-        py = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None),
-              "integer": int, "number": (int, float)}
-        ok = any(isinstance(value, py[t]) and not (t in ("integer", "number") and isinstance(value, bool))
-                 for t in ([types] if isinstance(types, str) else types))
-        if not ok:
-            return [f"{path}: {value!r} is not {types}"]
-    if "const" in schema and value != schema["const"]:
-        return [f"{path}: {value!r} != {schema['const']!r}"]
-    if "enum" in schema and value not in schema["enum"]:
-        return [f"{path}: {value!r} not in {schema['enum']}"]
-    errs = []
-    if isinstance(value, dict):
-        errs += [f"{path}: missing {k}" for k in schema.get("required", []) if k not in value]
-        for k, v in value.items():
-            sub = schema.get("properties", {}).get(k, schema.get("additionalProperties"))
-            if isinstance(sub, dict):
-                errs += check_schema(v, sub, f"{path}.{k}")
-        if "propertyNames" in schema:
-            errs += [f"{path}: key {k}" for k in value if k not in schema["propertyNames"]["enum"]]
-    return errs
-
-
 def test_report_counts_match_the_hand_count(report):
     L, R = report["sides"]["left"], report["sides"]["right"]
     assert {v: c["xrays"] for v, c in L["views"].items()} == {"ap": 3, "inlet": 1, "teardrop": 3}
@@ -148,14 +116,14 @@ def test_report_counts_match_the_hand_count(report):
     assert L["status"] == "done" and R["status"] == "in_progress"
 
 
-def test_report_json_follows_the_contract_and_its_schema(report):
-    assert check_schema(report, SCHEMA) == []
+def test_report_json_follows_the_contract_and_its_schema(report, schema_errors):
+    assert schema_errors(report, SCHEMA) == []
     assert report["schema"] == "report/1" and report["research_use_only"] is True
     assert report["notice"] == NOTICE
     assert "patient" not in report and "ROE" not in json.dumps(report)
     bad = json.loads(json.dumps(report))
     del bad["sides"]["left"]["views"]["ap"]["verification"]
-    assert check_schema(bad, SCHEMA) == ["$.sides.left.views.ap: missing verification"]
+    assert schema_errors(bad, SCHEMA) == ["$.sides.left.views.ap: missing verification"]
 
 
 def test_a_side_never_started_is_absent(tmp_path):
@@ -248,12 +216,12 @@ def test_html_escapes_and_survives_a_missing_thumbnail(session_dir, report, tmp_
     assert "(thumbnail unreadable)" in html and "<script" not in html
 
 
-def test_report_cli_json_via_subprocess_matches_the_schema(session_dir):
+def test_report_cli_json_via_subprocess_matches_the_schema(session_dir, schema_errors):
     r = subprocess.run([sys.executable, str(ROOT / "main.py"), "report", str(session_dir), "--json"],
                        capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert check_schema(out, SCHEMA) == [] and out["sides"]["left"]["total_xrays"] == 7
+    assert schema_errors(out, SCHEMA) == [] and out["sides"]["left"]["total_xrays"] == 7
 
 
 def test_report_cli_text_and_errors(session_dir, tmp_path, capsys):

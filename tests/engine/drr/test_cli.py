@@ -119,32 +119,7 @@ def test_main_py_exit_codes(tmp_path, ct_file):
     assert "Traceback" not in res.stderr
 
 
-def _check(value, schema, defs, path="$"):
-    """Enough JSON schema for ours: type, const, enum, required, properties, items."""
-    py = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None),
-          "integer": int, "number": (int, float)}
-    t = schema.get("type")
-    if t:
-        types = [t] if isinstance(t, str) else t
-        assert any(isinstance(value, py[x]) and not (x in ("integer", "number") and isinstance(value, bool))
-                   for x in types), f"{path}: {value!r} is not {t}"
-    if "const" in schema:
-        assert value == schema["const"], path
-    if "enum" in schema:
-        assert value in schema["enum"], path
-    if isinstance(value, dict):
-        for k in schema.get("required", []):
-            assert k in value, f"{path}: missing {k}"
-        for k, v in value.items():
-            sub = schema.get("properties", {}).get(k, schema.get("additionalProperties"))
-            if isinstance(sub, dict):
-                _check(v, sub, defs, f"{path}.{k}")
-    if isinstance(value, list) and "items" in schema:
-        for i, v in enumerate(value):
-            _check(v, schema["items"], defs, f"{path}[{i}]")
-
-
-def test_bench_json_matches_its_schema(tmp_path, ct_file, capsys):
+def test_bench_json_matches_its_schema(tmp_path, ct_file, capsys, schema_errors):
     p = argparse.ArgumentParser()
     bench_cmd.add_arguments(p)
     args = p.parse_args(["--ct", str(ct_file), "--json", "--no-grid512", "--no-memory",
@@ -152,7 +127,7 @@ def test_bench_json_matches_its_schema(tmp_path, ct_file, capsys):
     assert bench_cmd.run(args) == 0
     doc = json.loads(capsys.readouterr().out)
     schema = json.loads((ROOT / "resources" / "schemas" / "bench.schema.json").read_text())
-    _check(doc, schema, schema.get("$defs", {}))
+    assert schema_errors(doc, schema) == []
     assert doc["schema"] == "bench/1" and doc["backend"] == "cpu"
     res = doc["cts"][0]["results"]
     assert {(r["mode"], r["size"]) for r in res} == {(m, s) for m in ("mono", "poly") for s in (256, 512)}
