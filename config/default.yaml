@@ -8,6 +8,7 @@ carm:                       # Siemens Cios Fusion class (DESIGN.md, "Clinical an
   detector_px: 1536         # square flat panel, 1536 x 1536 pixels ...
   pixel_spacing_mm: 0.194   # ... at 0.194 mm = 298 mm
   fov_diameter_mm: 298.0    # circular field of view on the detector
+  # calibration_file: SOURCE.yaml   # from calibrate-carm: replaces T_C_Source (and K when refined)
   T_C_Source:               # X-ray source in the gantry-marker frame (from calibrate-carm)
     - [1.0, 0.0, 0.0, 120.0]
     - [0.0, 1.0, 0.0, 0.0]
@@ -33,6 +34,7 @@ xray:
 display: {flip_horizontal: false, flip_vertical: false, rotate_deg: 0, crop: null, scale: 1.0}
 
 tool:                       # cannula, from pivot + spin calibration
+  # calibration_file: TOOL.yaml     # from calibrate-pivot: replaces tip_mm (and n_tool after a spin)
   name: StraightTrack cannula
   tip_mm: [0.0, 0.0, 250.0]
   n_tool: [0.0, 0.0, 1.0]
@@ -70,6 +72,7 @@ ct:
   phantom_voxel_mm: 1.0
 
 registration:               # the patient marker was on the phantom during the CT (as in the paper's study)
+  # file: REG.yaml                  # from register-markers: replaces state and T_P_Pre
   state: known
   T_P_Pre:
     - [1.0, 0.0, 0.0, 0.0]

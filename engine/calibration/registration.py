@@ -196,3 +196,28 @@ def parse_marker(marker) -> tuple[np.ndarray, float]:
         raise CalibrationError("marker", f"the geometry is symmetric (spheres {sym[0]} map onto it): "
                                          "their order could not be told apart in the CT")
     return m, d
+
+
+class FiducialRegistration:
+    """Paired-point registration fed one touch at a time (a wizard): the CT fiducials are
+    known up front (picked, or :func:`markups.read_fiducials`); each :meth:`touch` records
+    where the calibrated tip is, in P. :meth:`result` refits with every touch so far."""
+
+    def __init__(self, names, ct_points):
+        self.names = [str(n) for n in names]
+        self.ct = np.asarray(ct_points, dtype=np.float64).reshape(len(self.names), 3)
+        self.touched: dict[str, np.ndarray] = {}
+
+    @property
+    def remaining(self) -> list[str]:
+        return [n for n in self.names if n not in self.touched]
+
+    def touch(self, name: str, T_S_T: RigidTransform, T_S_P: RigidTransform, tip_mm) -> None:
+        if name not in self.names:
+            raise CalibrationError("fiducials", f"no CT fiducial named {name!r}")
+        self.touched[name] = touched_point(T_S_T, T_S_P, tip_mm)
+
+    def result(self) -> Registration:
+        names = [n for n in self.names if n in self.touched]
+        ct = self.ct[[self.names.index(n) for n in names]]
+        return register_points(ct, np.array([self.touched[n] for n in names]).reshape(-1, 3), names)

@@ -158,3 +158,22 @@ def test_ambiguous_and_symmetric_geometries_are_refused():
     hu, aff, _ = grid()
     with pytest.raises(CalibrationError, match="symmetric"):
         register_markers(Volume(hu, aff), square)
+
+
+def test_fiducials_touched_one_at_a_time():
+    from engine.calibration.registration import FiducialRegistration
+
+    T_P_Pre = RigidTransform.from_rt(rotation_about([0, 1, 1], 25.0), [3.0, -4.0, 10.0])
+    ct = np.array([[0.0, 0, 0], [80, 0, 0], [0, 60, 0], [10, 10, 50]])
+    T_S_P = RigidTransform.from_translation([0.0, 0.0, 900.0])
+    tip = np.array([0.0, 0.0, 250.0])
+    wiz = FiducialRegistration(["a", "b", "c", "d"], ct)
+    for name, p in zip("abc", T_P_Pre @ ct[:3]):
+        T_S_T = RigidTransform.from_translation(T_S_P @ p - tip)     # tool held upright on it
+        wiz.touch(name, T_S_T, T_S_P, tip)
+    assert wiz.remaining == ["d"]
+    reg = wiz.result()
+    assert reg.fre_mm < 1e-9 and np.allclose(reg.T_P_Pre.matrix, T_P_Pre.matrix, atol=1e-9)
+    assert reg.names == ("a", "b", "c")
+    with pytest.raises(CalibrationError, match="no CT fiducial"):
+        wiz.touch("z", T_S_P, T_S_P, tip)
