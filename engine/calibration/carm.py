@@ -223,8 +223,8 @@ class CArmCalibrator:
             med = float(np.median(list(rms.values())))
             worst = max(rms, key=rms.get)
             if len(used) > o.min_shots and rms[worst] > o.outlier_factor * med and rms[worst] > o.outlier_floor_px:
-                reasons[worst] = (f"dropped: residual {rms[worst]:.2f} px is more than "
-                                  f"{o.outlier_factor:g} x the median {med:.2f} px")
+                reasons[worst] = (f"dropped: residual {rms[worst]:.2f} px, more than {o.outlier_factor:g} x "
+                                  f"the median {med:.2f} px of the fit that still included it")
                 dropped.add(worst)
                 continue
             break
