@@ -152,7 +152,7 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
         session = Session.open(folder, cfg, clock=clock)
     else:
         session = Session.create(folder, cfg, ct_sha256=vol.content_hash(), clock=clock,
-                                 patient=vol.meta.get("patient"))
+                                 patient=vol.meta.get("patient"), calibration_files=cfg.calibration_paths)
     projector = Projector(vol, backend=cfg.drr.backend, threads=cfg.threads.numba, mode=cfg.drr.mode,
                           step_mm=cfg.drr.step_mm, kvp=cfg.drr.kvp)
     lock = threading.Lock()

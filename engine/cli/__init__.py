@@ -73,3 +73,27 @@ def positive_list(text: str) -> tuple[float, ...]:
     if not v or not all(math.isfinite(x) and x > 0 for x in v):
         raise argparse.ArgumentTypeError(f"must be finite numbers > 0, got {text!r}")
     return v
+
+
+def output_file(text: str, suffixes: tuple[str, ...] = (".yaml", ".yml")):
+    """An output path whose folder exists and whose name ends in one of ``suffixes``
+    (a bad one is a UsageError, so nothing is computed for a file that cannot be written)."""
+    from pathlib import Path
+
+    p = Path(text)
+    if not p.name.lower().endswith(suffixes):
+        raise UsageError(f"{p}: the output must end with {' or '.join(suffixes)}")
+    if not p.parent.is_dir():
+        raise UsageError(f"{p}: folder does not exist: {p.parent}")
+    if p.is_dir():
+        raise UsageError(f"{p}: is a folder")
+    return p
+
+
+def print_json(obj) -> None:
+    """One JSON object on stdout (indented), as every ``--json`` prints it."""
+    import json
+    import sys
+
+    json.dump(obj, sys.stdout, indent=1, allow_nan=False)
+    sys.stdout.write("\n")

@@ -11,10 +11,10 @@ the rules are in :mod:`engine.xray.dicom_geometry`):
 - Orientation: (0018,7032/7034) Field of View Rotation / Horizontal Flip are undone into the
   detector frame; then the configured ``xray.image_to_detector`` (vendor quirks a marked
   phantom revealed). (0070,0041/0042) are display hints: recorded, never applied.
-- ``K``: from (0018,1164) Imager Pixel Spacing and (0018,1110) Distance Source to Detector
-  (``xray.dicom.intrinsics: file``), or from the configured C-arm (``carm``, what a C-arm
-  calibration supplies); a file without those tags falls back to the configured C-arm
-  with a warning. Either way, a disagreement with the configured C-arm beyond
+- ``K``: from a C-arm calibration when it measured one (``carm.K_detector``, scaled to the
+  image), else from (0018,1164) Imager Pixel Spacing and (0018,1110) Distance Source to
+  Detector (``xray.dicom.intrinsics: file``), or from the configured C-arm (``carm``); a file
+  without those tags falls back to the configured C-arm with a warning. Either way, a disagreement with the configured C-arm beyond
   ``xray.geometry_tolerance`` is a warning.
 - Multi-frame XA/RF (a cine loop): the last frame (last-image hold), or each frame as its
   own image (``xray.dicom.multiframe: each``), frame ``i`` exposed ``(n-1-i)`` frame times
@@ -205,11 +205,13 @@ def read_dicom_frames(path, cfg: Config, t_exposure: float) -> list[XRayImage]:
     uv_spacing = geo.detector_spacing(spacing, rot) if spacing else None
     warn += geometry_warnings(cfg.carm, sdd, list(uv_spacing) if uv_spacing else None, w,
                               cfg.xray.geometry_tolerance)
-    from_file = cfg.xray.dicom.intrinsics == "file" and sdd is not None and uv_spacing is not None
-    if cfg.xray.dicom.intrinsics == "file" and not from_file:
+    calibrated = cfg.carm.K_detector is not None              # a C-arm calibration supplies K
+    from_file = (cfg.xray.dicom.intrinsics == "file" and not calibrated
+                 and sdd is not None and uv_spacing is not None)
+    if cfg.xray.dicom.intrinsics == "file" and not from_file and not calibrated:
         warn.append("no Imager Pixel Spacing / Distance Source to Detector in the file: K from the "
                     "configured C-arm (the image is assumed to span its detector)")
-    meta["K_from"] = "file" if from_file else "carm"
+    meta["K_from"] = "file" if from_file else ("calibration" if calibrated else "carm")
     if len(frames) > 1 and frame_s is None:
         warn.append(f"{len(frames)} frames without a frame time: all taken at the file's exposure")
     tf = cfg.xray.image_to_detector

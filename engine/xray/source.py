@@ -129,19 +129,23 @@ def detector_K(carm: CArmModel, base_shape: tuple[int, int], tf: ImageTransform,
 
     ``K_base``: the base image's own intrinsics (a DICOM file's tags). Without it the base
     image (as the source delivers it, before ``image_to_detector``) spans the detector's
-    width: its pixel is ``detector_mm / W`` and its principal point the image centre;
-    ``pixel_mm`` / ``centre`` (u, v) override that (a grabbed screen, scaled by its FOV
-    circle). The crop/flip/rotation move the principal point (a 90° turn swaps the focal
-    lengths), the scale multiplies them.
+    width: its pixel is ``detector_mm / W`` and its principal point the image centre —
+    unless the C-arm's calibration measured ``K_detector`` (``calibrate-carm --refine-k``),
+    which then wins; ``pixel_mm`` / ``centre`` (u, v) override both (a grabbed screen,
+    scaled by its FOV circle). The crop/flip/rotation move the principal point (a 90° turn
+    swaps the focal lengths), the scale multiplies them.
     """
     h, w = base_shape[:2]
-    if K_base is None:
+    if K_base is not None:
+        Kb = np.asarray(K_base, dtype=np.float64)
+        fu, fv, c0 = Kb[0, 0], Kb[1, 1], [Kb[0, 2], Kb[1, 2]]
+    elif carm.K_detector is not None and pixel_mm is None and centre is None:
+        Kc = carm.K(w)                     # a calibrated K wins
+        fu, fv, c0 = Kc[0, 0], Kc[1, 1], [Kc[0, 2], Kc[1, 2] + (h - w) / 2.0]
+    else:
         px = carm.detector_mm / w if pixel_mm is None else float(pixel_mm)
         c0 = [(w - 1) / 2.0, (h - 1) / 2.0] if centre is None else list(centre)
         fu = fv = carm.sdd_mm / px
-    else:
-        Kb = np.asarray(K_base, dtype=np.float64)
-        fu, fv, c0 = Kb[0, 0], Kb[1, 1], [Kb[0, 2], Kb[1, 2]]
     if tf.rotate_deg in (90, 270):
         fu, fv = fv, fu
     c = apply_to_points([c0], tf, (h, w))[0]
