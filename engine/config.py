@@ -404,28 +404,6 @@ def parse_config(data, file="<config>") -> Config:
     return parse_section(data, Config, "", file)
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """PyYAML's safe loader, but a key given twice in one mapping is an error: plain YAML
-    keeps the last silently, so a pasted second ``carm:`` block would win unseen."""
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":
-                continue
-            key = self.construct_object(key_node, deep=deep)
-            try:
-                duplicate = key in seen
-            except TypeError:            # unhashable: the base class reports it
-                continue
-            if duplicate:
-                raise yaml.constructor.ConstructorError(
-                    "while constructing a mapping", node.start_mark,
-                    f"duplicate key {key!r}", key_node.start_mark)
-            seen.add(key)
-        return super().construct_mapping(node, deep)
-
-
 def _check_input_files(cfg: Config, file) -> None:
     """Inputs the config names must exist now (outputs and watched folders may not yet)."""
     if cfg.ct.path != "phantom" and not cfg.resolve(cfg.ct.path).exists():

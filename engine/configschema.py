@@ -165,9 +165,37 @@ def parse_section(data: Any, cls, prefix: str, file):
 
 
 
+def _unique_key_loader():
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        """PyYAML's safe loader, but a key given twice in one mapping is an error: plain YAML
+        keeps the last silently, so a pasted second ``carm:`` block would win unseen."""
+
+        def construct_mapping(self, node, deep=False):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    duplicate = key in seen
+                except TypeError:            # unhashable: the base class reports it
+                    continue
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(
+                        "while constructing a mapping", node.start_mark,
+                        f"duplicate key {key!r}", key_node.start_mark)
+                seen.add(key)
+            return super().construct_mapping(node, deep)
+
+    return UniqueKeyLoader
+
+
 def read_yaml_file(path) -> tuple[bytes, object]:
-    """(raw bytes, parsed document) of a YAML file (safe loader); ConfigError(file, "", reason)
-    for an unreadable file, non-UTF-8 text or a syntax error (with its line)."""
+    """(raw bytes, parsed document) of a YAML file (safe loader; a key given twice is an
+    error); ConfigError(file, "", reason) for an unreadable file, non-UTF-8 text or a
+    syntax error (with its line)."""
     import yaml
     from pathlib import Path
 
@@ -177,7 +205,7 @@ def read_yaml_file(path) -> tuple[bytes, object]:
     except OSError as exc:
         raise ConfigError(p, "", f"cannot read ({exc.strerror or exc})") from None
     try:
-        return raw, yaml.safe_load(raw.decode("utf-8"))
+        return raw, yaml.load(raw.decode("utf-8"), Loader=_unique_key_loader())
     except UnicodeDecodeError:
         raise ConfigError(p, "", "not UTF-8 text") from None
     except yaml.YAMLError as exc:
