@@ -125,7 +125,7 @@ def run_console_autopilot(args) -> int:
     app = make_app()
     clock = ManualClock()
     capp = ConsoleApp(cfg, session_folder=session_dir, clock=clock, ct=ct)
-    capp.win.resize(1900, 1050)
+    capp.win.fit_screen()
     capp.start()
     if not capp.wait_until_running():
         raise UsageError("the console did not start (see its banner)")

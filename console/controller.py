@@ -32,6 +32,20 @@ PREVIEW_BANNERS = {"frozen": "Preview frozen: {reason}", "no_registration":
                    "no_renderer": "No DRR renderer: {reason}", "error": "Preview error: {reason}"}
 
 
+def summary_html(summaries) -> str:
+    """The finished sides' figures (X-rays per view, verification, time) as a small table."""
+    if not summaries:
+        return ""
+    rows = []
+    for side, sm in summaries.items():
+        v = sm["views"]
+        cells = "".join(f"<td>{VIEW_NAMES[k]} <b>{v[k]['xrays']}</b></td>" for k in ("ap", "inlet", "teardrop"))
+        verif = sum(v[k]["verification"] for k in v)
+        rows.append(f"<tr><td colspan=3><b>{side.upper()} done</b> · {sm['total_xrays']} X-rays "
+                    f"({verif} verification) · {sm['total_time_s'] / 60:.1f} min</td></tr><tr>{cells}</tr>")
+    return "<table cellspacing=6>" + "".join(rows) + "</table>"
+
+
 class GuiBlockMeter(QObject):
     """Longest gap between 10 ms timer ticks on the GUI thread: how long the GUI was blocked."""
 
@@ -125,11 +139,14 @@ class ConsoleController(QObject):
         self.state = st
         if side_changed and st.side and self.win.demo_controls is not None and self.stack.sim is not None:
             self.on_tool_controls(self.win.demo_controls.tool())     # the demo cannula goes to that side
+        self.win.header.show_state(st)
+        self.win.stage.set_focus(st.focus)
         self.win.workflow_bar.update_state(dict(st.allowed), st.side, st.step, dict(st.step_counts))
         self.win.confirm_bar.ask(st.confirm)
+        self.win.summary.setText(summary_html(st.summaries))
         view = st.step if st.step in VIEW_NAMES else None
-        self.win.drr_panel.title.setText(f"Live DRR — {VIEW_NAMES.get(view, '—')} ({st.side})" if st.side
-                                         else "Live DRR — select a side")
+        where = f"{VIEW_NAMES.get(view, '—').upper()} · {st.side.upper()}" if st.side else "select a side"
+        self.win.drr_panel.set_state("live", f"LIVE DRR · {where}")
         accepted = dict(st.accepted.get(st.side, {})) if st.side else {}
         for key, _ in SHOT_VIEWS:
             sid = accepted.get(key)
@@ -138,34 +155,37 @@ class ConsoleController(QObject):
         p = self.win.pending_panel
         last = [e for e in self.shots.values() if e.side == st.side]
         if st.pending and st.pending in self.shots:
-            p.title.setText("Pending shot")
             self._show_pending(self.shots[st.pending])
         elif st.step == "done" and last:
-            p.title.setText("Last shot")                 # the side's verification, kept in view
-            self._show_pending(last[-1])
-            p.set_banner(f"{st.side.capitalize()} side complete — select the other side, or "
+            self._show_pending(last[-1], caption="LAST SHOT")  # the side's verification, kept in view
+            p.set_banner(f"{st.side.upper()} side complete — select the other side, or "
                          "export the report (File menu)", "warn")
         elif not st.pending:
-            p.title.setText("Pending shot")
-            self.pending_shown = None
-            p.clear_image()
-            p.set_overlay(None)
-            p.set_banner("No pending shot — Capture when the preview looks right", "warn")
-            p.info.setText("")
+            self.pending_panel_clear()
         if st.capture_stopped:
             self.win.show_banner(f"Capture stopped: {st.capture_stopped}")
         self._paint_overlays()
+
+    def pending_panel_clear(self):
+        p = self.win.pending_panel
+        self.pending_shown = None
+        p.clear_image()
+        p.set_overlay(None)
+        p.set_state("empty", "PENDING SHOT")
+        p.set_banner("No pending shot — Capture when the preview looks right", "warn")
+        p.info.setText("")
 
     def on_shot(self, ev: ShotEvent):
         self.shots[ev.shot_id] = ev
         self._show_pending(ev)
 
-    def _show_pending(self, ev: ShotEvent):
+    def _show_pending(self, ev: ShotEvent, caption: str = "PENDING — NOT ACCEPTED"):
         p = self.win.pending_panel
         self.pending_shown = ev.shot_id
         self._put_image(p, ev)
-        p.info.setText(f"shot {ev.shot_id} · {VIEW_NAMES.get(ev.view, ev.view or '—')} · {ev.side or '—'} · "
-                       f"{ev.purpose}" + ("" if ev.overlay_ok else " · flagged: no overlay"))
+        where = " · ".join(x.upper() for x in (VIEW_NAMES.get(ev.view, ev.view or ""), ev.side or "") if x)
+        p.set_state("last" if caption == "LAST SHOT" else "pending", f"{caption} · {where}" if where else caption)
+        p.info.setText(f"shot {ev.shot_id} · {ev.purpose}" + ("" if ev.overlay_ok else " · flagged: no overlay"))
         notes = ([] if ev.overlay_ok else [("; ".join(ev.reasons) or "not anchored")]) + list(ev.warnings)
         p.set_banner("; ".join(notes) or None, "warn")
 
@@ -173,15 +193,18 @@ class ConsoleController(QObject):
         p = self.win.shot_panels[key]
         self.shown[key] = sid
         ev = self.shots.get(sid) if sid else None
+        name = dict(SHOT_VIEWS)[key].upper()
         if ev is None:
             p.clear_image()
             p.set_overlay(None)
+            p.set_state("empty", name)
             p.set_banner("No accepted shot yet", "warn")
             p.info.setText("")
             self.win.view3d.clear_shot(key)
             return
         self._put_image(p, ev)
-        p.info.setText(f"shot {ev.shot_id} · accepted")
+        p.set_state("accepted", f"ACCEPTED {name} · {(self.state.side or '').upper()}".rstrip(" ·"))
+        p.info.setText(f"shot {ev.shot_id}")
         p.set_banner(None if ev.overlay_ok else "Flagged shot: no overlay (" + "; ".join(ev.reasons) + ")", "warn")
         if ev.frustum is not None:
             self.win.view3d.set_shot(key, ev.frustum, ev.display)

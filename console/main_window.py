@@ -1,28 +1,35 @@
-"""The operator console's main window: layout only (panels, menus, status bar).
+"""The operator console's main window: layout only (header, workflow column, stage, status).
 
-Top row: workflow bar · live DRR · pending shot · 3D view. Bottom row: the accepted AP,
-Inlet and Teardrop shots with the live cannula trajectory. Demo controls dock on the right
-(simulated OR only). What is shown and enabled is decided by :mod:`console.controller`
-from engine events. GUI thread only.
+Header: the side, the step, what to do next, the side's X-rays and time — large enough to
+read at 2 m. Left column: the workflow bar (gloved-finger buttons), the side check, the
+finished sides' summaries. Stage (``panels.stage``): the images being worked on large —
+live DRR and pending shot while hunting, the three accepted views while drilling — the rest
+and the 3D view as a strip. Demo controls dock on the right (simulated OR only). What is
+shown and enabled is decided by the engine and painted by :mod:`console.controller`.
+Sizes follow the window's height (``ui_scale``: 1.0 at 1080 px). GUI thread only.
 """
 
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import (QDockWidget, QGridLayout, QHBoxLayout, QLabel, QMainWindow,
-                               QProgressBar, QPushButton, QScrollArea, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QDockWidget, QHBoxLayout, QLabel, QMainWindow, QProgressBar, QPushButton,
+                               QScrollArea, QSizePolicy, QVBoxLayout, QWidget)
 
 from console.panels.banner import Banner
 from console.panels.confirm_bar import ConfirmBar
 from console.panels.demo_controls import DemoControls
+from console.panels.header import StatusHeader
 from console.panels.image_panel import ImagePanel
+from console.panels.stage import Stage
 from console.panels.view3d import PRESETS, View3D
 from console.panels.workflow_bar import WorkflowBar
 from engine.config import Config
 
 TITLE = "X-GuideAR console — Research use only — not for clinical use"
 SHOT_VIEWS = (("ap", "AP"), ("inlet", "Inlet"), ("teardrop", "Teardrop"))
+SHORTCUTS = ("Shift+L / Shift+R side · C capture · A accept · R reject · T retake · B back · N next · "
+             "D start drilling · E drilling done · F full screen (Esc back) · ↑↓←→ C-arm (demo)")
 
 
 class MainWindow(QMainWindow):
@@ -37,40 +44,53 @@ class MainWindow(QMainWindow):
         super().__init__()
         self.cfg = cfg
         self.ct = None
+        self.ui_scale = 1.0
         self.setWindowTitle(TITLE)
         central = QWidget(self)
         outer = QVBoxLayout(central)
         outer.setContentsMargins(4, 4, 4, 4)
+        outer.setSpacing(4)
+        self.header = StatusHeader()
+        outer.addWidget(self.header)
         self.banner = Banner()
         outer.addWidget(self.banner)
         self.confirm_bar = ConfirmBar()
         outer.addWidget(self.confirm_bar)
-        grid = QGridLayout()
-        grid.setSpacing(4)
-        self.workflow_bar = WorkflowBar()
-        self.side_warning = Banner()
-        self.side_warning.setProperty("level", "warn")
+        body = QHBoxLayout()
+        body.setSpacing(6)
         left = QWidget()
         lv = QVBoxLayout(left)
         lv.setContentsMargins(0, 0, 0, 0)
+        self.workflow_bar = WorkflowBar()
+        self.side_warning = Banner()
+        self.side_warning.setProperty("level", "warn")
+        self.summary = QLabel("", objectName="side-summary")
+        self.summary.setWordWrap(True)
+        self.summary.setTextFormat(Qt.TextFormat.RichText)
+        self.summary.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         lv.addWidget(self.workflow_bar)
         lv.addWidget(self.side_warning)
-        lv.addStretch(1)
-        left.setFixedWidth(500)
-        grid.addWidget(left, 0, 0, 2, 1)
+        lv.addWidget(self.summary, 1)
+        self.left = left
+        body.addWidget(left)
         self.drr_panel = ImagePanel("Live DRR")
         self.pending_panel = ImagePanel("Pending shot")
-        grid.addWidget(self.drr_panel, 0, 1)
-        grid.addWidget(self.pending_panel, 0, 2)
+        self.shot_panels = {}
+        for key, name in SHOT_VIEWS:
+            p = ImagePanel(name)
+            p.set_banner("No accepted shot yet", "warn")
+            self.shot_panels[key] = p
         right3d = QWidget()
         r3 = QVBoxLayout(right3d)
         r3.setContentsMargins(0, 0, 0, 0)
+        r3.setSpacing(2)
         presets = QHBoxLayout()
         presets.addWidget(QLabel("3D", objectName="title"))
         self.preset_buttons = {}
         for name in PRESETS:
             b = QPushButton(name)
             b.setMinimumHeight(32)
+            b.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
             presets.addWidget(b)
             self.preset_buttons[name] = b
         r3.addLayout(presets)
@@ -78,20 +98,12 @@ class MainWindow(QMainWindow):
         r3.addWidget(self.view3d, 1)
         for name, b in self.preset_buttons.items():
             b.clicked.connect(lambda _=False, n=name: self.view3d.set_preset(n))
-        grid.addWidget(right3d, 0, 3)
-        self.shot_panels = {}
-        for col, (key, name) in enumerate(SHOT_VIEWS, start=1):
-            p = ImagePanel(name)
-            p.set_banner("No accepted shot yet", "warn")
-            grid.addWidget(p, 1, col)
-            self.shot_panels[key] = p
-        for c in range(1, 4):
-            grid.setColumnStretch(c, 1)
-        grid.setRowStretch(0, 1)
-        grid.setRowStretch(1, 1)
-        outer.addLayout(grid, 1)
+        self.stage = Stage({"drr": self.drr_panel, "pending": self.pending_panel, **self.shot_panels}, right3d)
+        body.addWidget(self.stage, 1)
+        outer.addLayout(body, 1)
         self.setCentralWidget(central)
         self.demo_controls = None
+        self.demo_dock = None
         if demo:
             self.demo_controls = DemoControls()
             dock = QDockWidget("Demo controls (simulated OR)", self)
@@ -99,11 +111,47 @@ class MainWindow(QMainWindow):
             scroll.setWidget(self.demo_controls)
             scroll.setWidgetResizable(True)
             dock.setWidget(scroll)
-            dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable)
+            dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
+                             | QDockWidget.DockWidgetFeature.DockWidgetClosable)
             self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
+            self.demo_dock = dock
         self._make_status_bar()
         self._make_menus()
-        self.resize(1900, 1050)
+        self.fit_screen()
+
+    def fit_screen(self) -> None:
+        """Fill the screen's available area (an OR workstation runs the console full size)."""
+        from PySide6.QtGui import QGuiApplication
+
+        screen = QGuiApplication.primaryScreen()
+        geo = screen.availableGeometry() if screen is not None else None
+        if geo is not None and geo.width() >= 800:
+            self.setGeometry(geo)
+        else:
+            self.resize(1920, 1080)
+        if self.demo_dock is not None and self.width() < 1500:
+            self.demo_dock.hide()          # small screens: the images first (File > Demo controls)
+
+    def resizeEvent(self, ev):
+        super().resizeEvent(ev)
+        scale = round(max(0.6, min(1.6, self.height() / 1080.0)), 2)
+        if abs(scale - self.ui_scale) >= 0.05 or not hasattr(self, "_scaled"):
+            self._scaled = True
+            self.apply_scale(scale)
+
+    def apply_scale(self, scale: float) -> None:
+        """Type, buttons and columns for a window ``scale`` × a 1080-pixel-high one."""
+        self.ui_scale = scale
+        self.header.set_scale(scale)
+        self.workflow_bar.set_scale(scale)
+        for p in (self.drr_panel, self.pending_panel, *self.shot_panels.values()):
+            p.set_scale(scale)
+        self.left.setFixedWidth(int(round(420 * scale)))
+        self.summary.setStyleSheet(f"font-size: {int(round(20 * scale))}px; color: #e8eaed;")
+        if self.demo_dock is not None:
+            self.demo_dock.setMaximumWidth(int(round(340 * max(scale, 0.8))))
+        for b in self.preset_buttons.values():
+            b.setStyleSheet(f"font-size: {max(11, int(round(16 * scale)))}px; padding: 2px 4px;")
 
     def _make_status_bar(self):
         sb = self.statusBar()
@@ -138,6 +186,11 @@ class MainWindow(QMainWindow):
             a.triggered.connect(sig.emit)
             m.addAction(a)
         m.addSeparator()
+        keys = QAction("Keyboard shortcuts", self)
+        keys.triggered.connect(lambda: self.status_text.setText(SHORTCUTS))
+        m.addAction(keys)
+        if self.demo_dock is not None:
+            m.addAction(self.demo_dock.toggleViewAction())
         q = QAction("Quit", self)
         q.setShortcut(QKeySequence("Ctrl+Q"))
         q.triggered.connect(self.close)

@@ -21,7 +21,11 @@ from engine.geometry import RigidTransform
 from engine.imagetransform import apply_to_image
 from engine.orientation import edge_labels
 
-FRUSTUM_DEPTH_FRACTION = 1.0     # the detector plane (SDD); the 3D view may draw less
+# the 3D view draws each X-ray's cone only around the patient (the isocentre is at ≈ 0.59 of
+# the source-to-detector distance), its image on the far plane: lines from the source across
+# the whole scene clutter it
+FRUSTUM_NEAR_FRACTION = 0.45
+FRUSTUM_FAR_FRACTION = 0.8
 
 
 def detector_corners(T_pre_source: RigidTransform, K, width: int, height: int, depth_mm: float) -> np.ndarray:
@@ -36,17 +40,23 @@ def detector_corners(T_pre_source: RigidTransform, K, width: int, height: int, d
 @dataclass(frozen=True, eq=False)
 class Frustum:
     """An X-ray's cone in CT LPS mm: ``source`` (3,), ``corners`` (4, 3) on the detector
-    plane (top-left, top-right, bottom-right, bottom-left of the detector-frame image)."""
+    plane (top-left, top-right, bottom-right, bottom-left of the detector-frame image) and
+    ``near`` / ``far`` (4, 3) the same edges at ``FRUSTUM_NEAR_FRACTION`` / ``_FAR_`` of the
+    way: the 3D view draws the short cone near → far with the image on the far plane."""
 
     source: np.ndarray
     corners: np.ndarray
+    near: np.ndarray
+    far: np.ndarray
 
 
 def frustum(T_pre_source: Optional[RigidTransform], K, width: int, height: int, sdd_mm: float) -> Optional[Frustum]:
     if T_pre_source is None:
         return None
-    c = detector_corners(T_pre_source, K, width, height, sdd_mm * FRUSTUM_DEPTH_FRACTION)
-    return Frustum(ro(T_pre_source.t), ro(c))
+    c = detector_corners(T_pre_source, K, width, height, sdd_mm)
+    n = detector_corners(T_pre_source, K, width, height, sdd_mm * FRUSTUM_NEAR_FRACTION)
+    f = detector_corners(T_pre_source, K, width, height, sdd_mm * FRUSTUM_FAR_FRACTION)
+    return Frustum(ro(T_pre_source.t), ro(c), ro(n), ro(f))
 
 
 @dataclass(frozen=True, eq=False)

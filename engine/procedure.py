@@ -29,6 +29,7 @@ from engine.drr.display import DisplaySettings, to_display
 from engine.events import ErrorEvent, ro
 from engine.geometry import RigidTransform
 from engine.presentation import present
+from engine.procedure_prompt import focus, prompt
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
                                      ShotEvent)
 from engine.procedure_live import LiveView
@@ -38,6 +39,7 @@ from engine.xray import shot_poses
 from engine.xray.positioner_check import PositionerCheck
 
 log = logging.getLogger(__name__)
+HEARTBEAT_S = 1.0
 
 __all__ = ["ConfirmRequest", "MessageEvent", "Procedure", "ProcedureState", "ShotEvent"]
 
@@ -150,6 +152,8 @@ class Procedure:
                 if item:
                     self._execute(*item)
                 self._collect_images()
+                if self._state is not None and self.clock() - self._state.t >= HEARTBEAT_S:
+                    self._publish_state()          # the phase timers on screen move on
             except Exception as exc:  # never a silently dead thread
                 log.exception("procedure step failed")
                 self._publish(ErrorEvent(self.clock(), "procedure", str(exc), type(exc).__name__))
@@ -373,6 +377,7 @@ class Procedure:
             allowed["capture"] = (False, f"exposures come from the C-arm ({self.xray.name})")
         pending = side.pending if side else None
         summaries = {s: MappingProxyType(wf.summary(s)) for s in wf.sides if wf.sides[s].step == "done"}
+        can_shoot = getattr(self.xray, "can_shoot", False)
         st = ProcedureState(
             t=self.clock(), side=wf.active, step=side.step if side else None,
             view_state=wf.view_state(), allowed=MappingProxyType(allowed),
@@ -380,7 +385,12 @@ class Procedure:
             accepted=MappingProxyType({s: MappingProxyType(dict(wf.sides[s].accepted)) for s in wf.sides}),
             pending=pending, drilling=bool(side and side.drill == "drilling"),
             capture_stopped=self.session.capture_stopped, confirm=self._confirm,
-            summaries=MappingProxyType(summaries))
+            summaries=MappingProxyType(summaries),
+            prompt=prompt(wf.active, side.step if side else None, "pending" if pending else wf.view_state(),
+                          bool(side and side.drill == "drilling"), side.carm_view if side else None,
+                          can_shoot),
+            focus=focus(side.step if side else None),
+            side_summary=MappingProxyType(wf.summary(wf.active)) if wf.active else None)
         self._state = st
         self.live.set_view(wf.active, self._in_view(wf.active, pending))
         self._publish(st)

@@ -32,7 +32,10 @@ class ConfirmRequest:
 class ProcedureState:
     """What the console shows and enables: the active side, its step and view state, what is
     allowed (action -> (ok, reason)), shots per step, each side's accepted shot ids, the
-    question waiting for an answer (``confirm``), and each finished side's summary."""
+    question waiting for an answer (``confirm``), each finished side's summary
+    (``summaries``: side -> workflow summary), the active side's running one
+    (``side_summary``: X-rays, phase times), the next thing to do (``prompt``) and which
+    images go large (``focus``: "hunting" | "views", ``engine.procedure_prompt``)."""
 
     t: float
     side: Optional[str]
@@ -46,6 +49,9 @@ class ProcedureState:
     capture_stopped: Optional[str]
     confirm: Optional[ConfirmRequest] = None
     summaries: Mapping[str, Mapping] = None
+    prompt: str = ""
+    focus: str = "hunting"
+    side_summary: Optional[Mapping] = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -2,15 +2,21 @@
 
 Pixel convention: the image is row-major (``image[v, u]``) and placed so the *centre* of
 pixel (u, v) sits at scene coordinates (u, v) — overlays computed in pixels need no offset.
-The view's y axis points down, as image rows do. GUI thread only.
+The view's y axis points down, as image rows do.
+
+What the image is, in words and by its border (21 CFR 1020.32(m): a held image never looks
+live): ``set_state("live" | "pending" | "accepted" | "last" | "empty", caption)``.
+pyqtgraph's own tools: wheel zooms, drag pans, the histogram beside a large image sets
+window/level (kept across frames until ``reset_view``); double-click emits ``activated``
+(the stage makes it full screen). ``set_compact`` for the thumbnail strip. GUI thread only.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QRectF
-from PySide6.QtWidgets import QLabel, QSizePolicy, QVBoxLayout, QWidget
+from PySide6.QtCore import QEvent, QRectF, Qt, Signal
+from PySide6.QtWidgets import QFrame, QLabel, QSizePolicy, QVBoxLayout
 
 from console.panels.banner import Banner
 
@@ -20,19 +26,25 @@ SCREW_COLORS = {60: (80, 255, 120), 90: (255, 90, 90)}
 LABEL_COLOR = (255, 200, 60)
 
 
-class ImagePanel(QWidget):
+STATE_BORDERS = {"live": "3px solid #009E73", "pending": "3px dashed #E69F00",
+                 "accepted": "3px solid #56B4E9", "last": "3px solid #8a9099", "empty": "1px solid #2a2e33"}
+
+
+class ImagePanel(QFrame):
     """Title, image, orientation labels and an optional live trajectory overlay."""
+
+    activated = Signal()
 
     def __init__(self, title: str, parent=None):
         super().__init__(parent)
         self.setObjectName(f"panel-{title}")
+        self.name = title
         lay = QVBoxLayout(self)
-        lay.setContentsMargins(2, 2, 2, 2)
+        lay.setContentsMargins(4, 4, 4, 4)
         lay.setSpacing(2)
         self.title = QLabel(title, objectName="title")
         lay.addWidget(self.title)
         self.info = QLabel("")
-        self.info.setStyleSheet("color: #9aa0a6; font-size: 14px;")
         lay.addWidget(self.info)
         self.banner = Banner()
         # text must never widen a column: the grid gives every panel the same width
@@ -48,10 +60,85 @@ class ImagePanel(QWidget):
         self.image_item = pg.ImageItem(axisOrder="row-major")
         self.image_item.setZValue(0)
         self.vb.addItem(self.image_item)
+        self.hist = pg.HistogramLUTItem(image=self.image_item, orientation="vertical")
+        self.hist.axis.hide()                      # a slim window/level strip, not a plot
+        self.hist.gradient.hide()
+        self.hist.setMaximumWidth(34)
+        self.glw.addItem(self.hist)
+        self.hist.sigLevelChangeFinished.connect(self._levels_set)
+        self._user_levels = None
+        self._state, self._compact, self._scale = "empty", False, 1.0
+        self.glw.viewport().installEventFilter(self)
         self._shape: tuple[int, int] | None = None
         self._labels = {k: self._text_item(k) for k in ("top", "bottom", "left", "right")}
         self._make_overlay_items()
         self.set_overlay(None)
+        self._style()
+
+    # -- what it is, how big -------------------------------------------------------------
+    def set_state(self, state: str, caption: str | None = None) -> None:
+        """The image's standing in words (title) and border: live, pending, accepted, last, empty."""
+        self._state = state
+        if caption is not None and caption != self.title.text():
+            self.title.setText(caption)
+            self._fit_title()
+        self._style()
+
+    def set_compact(self, compact: bool) -> None:
+        """Thumbnail (strip) or large: small type, no histogram, in a thumbnail."""
+        self._compact = bool(compact)
+        self.hist.setVisible(not self._compact)
+        self.info.setVisible(not self._compact)
+        self._style()
+
+    def set_scale(self, scale: float) -> None:
+        self._scale = max(0.6, float(scale))
+        self._style()
+
+    def resizeEvent(self, ev):
+        super().resizeEvent(ev)
+        self._fit_title()
+
+    def _fit_title(self) -> None:
+        """The caption in the largest type (up to the scale's) that fits the panel's width."""
+        f = self.title.font()
+        k = self._scale * (0.55 if self._compact else 1.0)
+        size = int(round(32 * k))
+        room = max(40, self.width() - 16)
+        while size > 11:
+            f.setPixelSize(size)
+            if pg.QtGui.QFontMetrics(f).horizontalAdvance(self.title.text()) <= room:
+                break
+            size -= 1
+        self.title.setStyleSheet(f"font-size: {size}px; font-weight: 800;")
+
+    def _style(self) -> None:
+        k = self._scale * (0.55 if self._compact else 1.0)
+        self.setStyleSheet(f"ImagePanel {{ border: {STATE_BORDERS.get(self._state, STATE_BORDERS['empty'])};"
+                           " border-radius: 6px; }")
+        self._fit_title()
+        self.info.setStyleSheet(f"color: #b8bdc3; font-size: {int(round(20 * k))}px;")
+        self.banner.setStyleSheet(f"font-size: {max(11, int(round(22 * k)))}px; padding: {int(round(6 * k))}px;")
+        font = pg.QtGui.QFont("Sans", max(9, int(round(20 * k))), pg.QtGui.QFont.Weight.Bold)
+        for t in self._labels.values():
+            t.setFont(font)
+
+    def eventFilter(self, obj, ev):
+        if ev.type() == QEvent.Type.MouseButtonDblClick:
+            self.activated.emit()
+            return True
+        return super().eventFilter(obj, ev)
+
+    def _levels_set(self) -> None:
+        self._user_levels = tuple(self.hist.getLevels())
+
+    def reset_view(self) -> None:
+        """Whole image in view, window/level back to the display's."""
+        self._user_levels = None
+        self.image_item.setLevels((0, 255))
+        if self._shape is not None:
+            h, w = self._shape
+            self.vb.setRange(QRectF(-0.5, -0.5, w, h), padding=0.02)
 
     # -- items -------------------------------------------------------------------------
     def _text_item(self, edge):
@@ -76,9 +163,10 @@ class ImagePanel(QWidget):
 
     # -- content -----------------------------------------------------------------------
     def set_image(self, img: np.ndarray, levels=(0, 255)):
-        """Show an (H, W) image (uint8 display values, or float with ``levels``)."""
+        """Show an (H, W) image (uint8 display values, or float with ``levels``); a window /
+        level the operator set on the histogram stays."""
         h, w = img.shape[:2]
-        self.image_item.setImage(img, levels=levels, autoLevels=False)
+        self.image_item.setImage(img, levels=self._user_levels or levels, autoLevels=False)
         self.image_item.setRect(QRectF(-0.5, -0.5, w, h))
         if self._shape != (h, w):
             self._shape = (h, w)
@@ -88,6 +176,7 @@ class ImagePanel(QWidget):
     def clear_image(self):
         self.image_item.clear()
         self.set_orientation(None)
+        self.set_state("empty")
 
     def has_image(self) -> bool:
         return self.image_item.image is not None

@@ -21,12 +21,14 @@ ACTIONS = {
     "retake": ("Retake", "T", ""),
     "back": ("Back", "B", ""),
     "next": ("Next", "N", ""),
-    "start_drilling": ("Start drilling", "D", ""),
-    "drilling_done": ("Drilling done", "E", ""),
+    "start_drilling": ("Start drill", "D", ""),
+    "drilling_done": ("Drill done", "E", ""),
 }
 
-_STEP_STYLE = ("QLabel {{ border-radius: 8px; padding: 8px 10px; font-size: 18px; font-weight: 700;"
+_STEP_STYLE = ("QLabel {{ border-radius: 8px; padding: {pad}px 10px; font-size: {font}px; font-weight: 700;"
                " background: {bg}; color: {fg}; border: 2px solid {border}; }}")
+# a gloved finger on a touch screen: ≥ 20 mm ≈ 72 px on a 24" 1080p panel (or-console-ux.md)
+BUTTON_PX = 72
 
 
 class WorkflowBar(QWidget):
@@ -40,11 +42,11 @@ class WorkflowBar(QWidget):
         lay = QVBoxLayout(self)
         lay.setContentsMargins(6, 6, 6, 6)
         sides = QHBoxLayout()
-        sides.addWidget(QLabel("Side", objectName="title"))
         self.side_group = QButtonGroup(self)
         self.side_buttons = {}
         for side, key in (("left", "Shift+L"), ("right", "Shift+R")):
-            b = QPushButton(f"{side.capitalize()}  [{key}]")
+            b = QPushButton(f"{side.upper()}  [{key[-1]}]")
+            b.setToolTip(f"{side} side [{key}]")
             b.setCheckable(True)
             b.setObjectName(f"side-{side}")
             self.side_group.addButton(b)
@@ -68,7 +70,7 @@ class WorkflowBar(QWidget):
             b = QPushButton(f"{text}  [{key}]")
             if obj:
                 b.setObjectName(obj)
-            b.setMinimumHeight(56)
+            b.setMinimumHeight(BUTTON_PX)
             b.clicked.connect(lambda _=False, n=name: self.action.emit(n))
             QShortcut(QKeySequence(key), self, activated=lambda n=name: self._shortcut(n))
             grid.addWidget(b, i // 2, i % 2)
@@ -76,9 +78,21 @@ class WorkflowBar(QWidget):
         lay.addLayout(grid)
         self.reason = QLabel("")
         self.reason.setWordWrap(True)
-        self.reason.setStyleSheet("color: #c9a94a; font-size: 15px;")
         lay.addWidget(self.reason)
-        self.update_state({}, None, None, {})
+        self._scale = 1.0
+        self._last = ({}, None, None, {})
+        self.set_scale(1.0)
+
+    def set_scale(self, scale: float) -> None:
+        """Button heights and type for a window ``scale`` × 1080 px high (never below 48 px)."""
+        self._scale = max(0.6, float(scale))
+        px = max(48, int(round(BUTTON_PX * self._scale)))
+        font = int(round(22 * self._scale))
+        for b in [*self.buttons.values(), *self.side_buttons.values()]:
+            b.setMinimumHeight(px)
+            b.setStyleSheet(f"font-size: {font}px;")
+        self.reason.setStyleSheet(f"color: #c9a94a; font-size: {int(round(18 * self._scale))}px;")
+        self.update_state(*self._last)
 
     def _shortcut(self, name: str):
         b = self.buttons[name]
@@ -89,6 +103,7 @@ class WorkflowBar(QWidget):
 
     def update_state(self, allowed: dict, side: str | None, step: str | None, counts: dict):
         """``allowed``: action -> (bool, reason); ``counts``: step -> shots of that step."""
+        self._last = (allowed, side, step, counts)
         for name, b in self.buttons.items():
             ok, why = allowed.get(name, (False, "not available"))
             b.setEnabled(bool(ok))
@@ -100,7 +115,8 @@ class WorkflowBar(QWidget):
             lab = self.step_labels[key]
             lab.setText(f"{name}   ·   {n} shot{'s' if n != 1 else ''}" if key != "drill" else name)
             current = key == step
-            lab.setStyleSheet(_STEP_STYLE.format(bg="#2456b8" if current else "#1b1f24",
+            lab.setStyleSheet(_STEP_STYLE.format(font=int(round(24 * self._scale)), pad=int(round(8 * self._scale)),
+                                                 bg="#2456b8" if current else "#1b1f24",
                                                  fg="#ffffff" if current else "#9aa0a6",
                                                  border="#6d9cff" if current else "#2a2e33"))
             lab.setProperty("current", current)

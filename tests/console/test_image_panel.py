@@ -32,8 +32,8 @@ def panel(qtbot):
 def screen_pos(panel, u, v):
     """Where image pixel centre (u, v) is drawn, in the graphics widget's pixels."""
     scene = panel.vb.mapViewToScene(QPointF(u, v))
-    pt = panel.glw.mapFromScene(scene)
-    return np.array([pt.x(), pt.y()], float)
+    pt = panel.glw.viewportTransform().map(scene)       # exact (mapFromScene rounds to whole pixels)
+    return np.array([pt.x(), pt.y()], float) - 0.5     # pixel centres of the grab are at +0.5
 
 
 def test_bright_pixel_is_drawn_at_its_row_and_column(panel, qtbot):
@@ -42,6 +42,8 @@ def test_bright_pixel_is_drawn_at_its_row_and_column(panel, qtbot):
     panel.set_image(img)
     qtbot.wait(50)
     a = qimage_to_array(panel.glw.grab().toImage())
+    r = panel.vb.sceneBoundingRect()                # the image's view (the W/L strip beside it)
+    a[:, int(r.right()):] = 0
     ys, xs = np.nonzero(a.min(axis=2) > 200)
     assert len(xs) > 0
     centroid = np.array([xs.mean(), ys.mean()])

@@ -22,6 +22,9 @@ def test_frustum_of_a_source_moved_in_the_ct():
     assert np.allclose(f.source, [10, 20, 30])
     # at 1020 mm the half-width is 50 px * 1020 / 1000 = 51 mm
     assert np.allclose(f.corners[0], [10 - 51, 20 - 51, 30 + 1020])
+    # the short cone runs 45 % to 80 % of the way: 459 mm (half-width 22.95) to 816 mm (40.8)
+    assert np.allclose(f.near[2], [10 + 22.95, 20 + 22.95, 30 + 459])
+    assert np.allclose(f.far[0], [10 - 40.8, 20 - 40.8, 30 + 816])
     assert frustum(None, K, 100, 100, 1020.0) is None
 
 
