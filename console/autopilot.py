@@ -132,6 +132,9 @@ def run_console_autopilot(args) -> int:
     shots_dir = out / "screenshots"
     shots_dir.mkdir(parents=True, exist_ok=True)
     op = ConsoleOperator(capp, clock, shots_dir, app)
+    from PySide6.QtGui import QCursor
+
+    QCursor.setPos(capp.win.mapToGlobal(capp.win.rect().bottomLeft()))   # the pointer off the images
     try:
         op.elapse(1.0)
         op.screenshot("start")

@@ -146,10 +146,10 @@ class MainWindow(QMainWindow):
         self.workflow_bar.set_scale(scale)
         for p in (self.drr_panel, self.pending_panel, *self.shot_panels.values()):
             p.set_scale(scale)
-        self.left.setFixedWidth(int(round(420 * scale)))
+        self.left.setFixedWidth(int(round(380 * scale)))
         self.summary.setStyleSheet(f"font-size: {int(round(20 * scale))}px; color: #e8eaed;")
         if self.demo_dock is not None:
-            self.demo_dock.setMaximumWidth(int(round(340 * max(scale, 0.8))))
+            self.demo_dock.setMaximumWidth(int(round(290 * max(scale, 0.8))))
         for b in self.preset_buttons.values():
             b.setStyleSheet(f"font-size: {max(11, int(round(16 * scale)))}px; padding: 2px 4px;")
 

@@ -21,9 +21,8 @@ from engine.geometry import RigidTransform
 from engine.imagetransform import apply_to_image
 from engine.orientation import edge_labels
 
-# the 3D view draws each X-ray's cone only around the patient (the isocentre is at ≈ 0.59 of
-# the source-to-detector distance), its image on the far plane: lines from the source across
-# the whole scene clutter it
+# the 3D view draws each X-ray's cone from near the patient (the isocentre is at ≈ 0.59 of the
+# source-to-detector distance) to the detector: lines from the source across the scene clutter it
 FRUSTUM_NEAR_FRACTION = 0.45
 FRUSTUM_FAR_FRACTION = 0.8
 

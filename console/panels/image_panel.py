@@ -63,7 +63,7 @@ class ImagePanel(QFrame):
         self.hist = pg.HistogramLUTItem(image=self.image_item, orientation="vertical")
         self.hist.axis.hide()                      # a slim window/level strip, not a plot
         self.hist.gradient.hide()
-        self.hist.setMaximumWidth(34)
+        self.hist.setMaximumWidth(26)
         self.glw.addItem(self.hist)
         self.hist.sigLevelChangeFinished.connect(self._levels_set)
         self._user_levels = None
@@ -84,12 +84,24 @@ class ImagePanel(QFrame):
             self._fit_title()
         self._style()
 
-    def set_compact(self, compact: bool) -> None:
-        """Thumbnail (strip) or large: small type, no histogram, in a thumbnail."""
+    def set_compact(self, compact: bool, hist: str | None = None) -> None:
+        """Thumbnail (strip) or large: small type in a thumbnail. ``hist``: the window/level
+        strip "always" shown, shown on "hover", or "never" (default: never in a thumbnail)."""
         self._compact = bool(compact)
-        self.hist.setVisible(not self._compact)
+        self._hist_mode = hist or ("never" if compact else "always")
+        self.hist.setVisible(self._hist_mode == "always")
         self.info.setVisible(not self._compact)
         self._style()
+
+    def enterEvent(self, ev):
+        if getattr(self, "_hist_mode", "") == "hover":
+            self.hist.setVisible(True)
+        super().enterEvent(ev)
+
+    def leaveEvent(self, ev):
+        if getattr(self, "_hist_mode", "") == "hover":
+            self.hist.setVisible(False)
+        super().leaveEvent(ev)
 
     def set_scale(self, scale: float) -> None:
         self._scale = max(0.6, float(scale))

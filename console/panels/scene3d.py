@@ -47,9 +47,9 @@ def _actor(poly, color, width=2.0, opacity=1.0) -> vtkActor:
 
 
 def frustum_lines(frustum, color=(0.3, 0.8, 1.0)) -> vtkActor:
-    """The short cone around the patient: edges from the near to the far rectangle, and
-    around both."""
-    pts = np.vstack([frustum.near, frustum.far])
+    """The cone from near the patient to the detector (not from the source across the
+    scene): edges between the two rectangles, and around both."""
+    pts = np.vstack([frustum.near, frustum.corners])
     seg = [(0, 4), (1, 5), (2, 6), (3, 7), (0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4)]
     return _actor(_lines_polydata(pts, seg), color, 2.0)
 
@@ -58,13 +58,13 @@ TEXTURE_PX = 256        # the 3D view is small: a 768² texture would only cost 
 
 
 def textured_detector(frustum, image_u8: np.ndarray) -> vtkActor:
-    """A quad on the frustum's far plane carrying the (H, W) uint8 detector-frame image,
-    pixel (0, 0) at the top-left corner as seen from the source (at most ``TEXTURE_PX`` wide)."""
+    """A quad on the detector plane carrying the (H, W) uint8 detector-frame image, pixel
+    (0, 0) at the top-left corner as seen from the source (at most ``TEXTURE_PX`` wide)."""
     step = max(1, int(np.ceil(max(image_u8.shape[:2]) / TEXTURE_PX)))
     image_u8 = np.ascontiguousarray(image_u8[::step, ::step])
     h, w = image_u8.shape[:2]
     pts = vtkPoints()
-    for p in frustum.far:
+    for p in frustum.corners:
         pts.InsertNextPoint(*map(float, p))
     quad = vtkCellArray()
     quad.InsertNextCell(4)

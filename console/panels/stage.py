@@ -70,7 +70,8 @@ class Stage(QWidget):
                 lay.takeAt(0)
         big = FOCUS.get(focus, FOCUS["hunting"])
         for key in big:
-            self.panels[key].set_compact(False)
+            # three side by side: the window/level strip only under the mouse (width for the image)
+            self.panels[key].set_compact(False, "hover" if len(big) > 2 else "always")
             self.big.addWidget(self.panels[key], 1)
         for key in STRIP_ORDER:
             if key not in big:

@@ -87,7 +87,7 @@ class WorkflowBar(QWidget):
         """Button heights and type for a window ``scale`` × 1080 px high (never below 48 px)."""
         self._scale = max(0.6, float(scale))
         px = max(48, int(round(BUTTON_PX * self._scale)))
-        font = int(round(22 * self._scale))
+        font = int(round(20 * self._scale))
         for b in [*self.buttons.values(), *self.side_buttons.values()]:
             b.setMinimumHeight(px)
             b.setStyleSheet(f"font-size: {font}px;")
