@@ -46,10 +46,18 @@ class ConsoleApp:
         self.win.export_requested.connect(self.ask_export)
 
     def start(self):
+        import threading
+
+        from engine.drr.projector import warm_up
+
         self.splash = show_splash()
         self.win.show()
         self.splash.finish(self.win)
         self.win.view3d.start()
+        # the DRR kernels load while the CT is read: the first preview does not wait for them
+        self._warm = threading.Thread(target=warm_up, args=(self.cfg.threads.numba,), name="drr-warm-up",
+                                      daemon=True)
+        self._warm.start()
         self.load_ct(self.cfg)
 
     def wait_until_running(self, timeout_s: float = 120.0) -> bool:
@@ -72,23 +80,26 @@ class ConsoleApp:
         self.loader = CTLoader(cfg, ct=self._preloaded)
         self._preloaded = None
         self.loader.progress.connect(self.win.on_progress)
-        self.loader.loaded.connect(self._on_loaded)
+        self.loader.ct_ready.connect(self._on_loaded)
+        self.loader.surface_ready.connect(self.win.on_surface)
         self.loader.failed.connect(self.win.on_ct_failed)
         self.loader.start()
 
-    def _on_loaded(self, ct, poly):
+    def _on_loaded(self, ct):
+        """The CT is read: start the stack now (the preview comes); the 3D surface follows."""
         from console.controller import ConsoleController
         from engine.session import SessionError
         from engine.stack import build_stack
 
         self.shutdown_stack()
-        self.win.on_ct_loaded(ct, poly)
+        self.win.on_ct_loaded(ct)
         try:
             self.stack = build_stack(self.cfg, self.session_folder, ct=ct, resume=self.resume, clock=self.clock)
         except (SessionError, OSError, ValueError) as exc:
             self.win.show_banner(f"Session not started: {exc}")
             return
         self.controller = ConsoleController(self.win, self.stack)
+        self.controller.first_preview.connect(self.loader.go_on.set)   # then the 3D surface
         self.stack.start()
         self.win.status_text.setText(f"Session: {self.stack.session.folder}")
 
@@ -102,7 +113,11 @@ class ConsoleApp:
 
     def shutdown(self):
         if self.loader is not None:
+            self.loader.go_on.set()
             self.loader.wait(30_000)
+        warm = getattr(self, "_warm", None)
+        if warm is not None:
+            warm.join(30.0)
         self.shutdown_stack()
 
     # -- menu actions ---------------------------------------------------------------------

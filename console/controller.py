@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from PySide6.QtCore import QObject, QTimer
+from PySide6.QtCore import QObject, QTimer, Signal
 
 from console.bridge import EngineBridge
 from console.main_window import SHOT_VIEWS, MainWindow
@@ -69,7 +69,10 @@ class GuiBlockMeter(QObject):
 
 
 class ConsoleController(QObject):
-    """Attach a started-or-not :class:`engine.stack.Stack` to a :class:`MainWindow`."""
+    """Attach a started-or-not :class:`engine.stack.Stack` to a :class:`MainWindow`.
+    ``first_preview`` fires when the first DRR preview is on screen."""
+
+    first_preview = Signal()
 
     def __init__(self, win: MainWindow, stack, parent=None):
         super().__init__(parent or win)
@@ -220,6 +223,8 @@ class ConsoleController(QObject):
         p.set_image(ev.shown if ev.shown is not None else ev.image)
         p.set_orientation(dict(ev.labels) if ev.labels else None)
         self.frames += 1
+        if self.frames == 1:
+            self.first_preview.emit()
         self._fps_n += 1
         now = time.perf_counter()
         if now - self._fps_t0 >= 1.0:

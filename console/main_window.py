@@ -205,12 +205,16 @@ class MainWindow(QMainWindow):
         self.progress.setValue(int(round(100 * fraction)))
         self.status_text.setText(text)
 
-    def on_ct_loaded(self, ct, poly):
+    def on_ct_loaded(self, ct):
+        """The CT is read (its surface still being extracted: the progress bar stays)."""
         self.ct = ct
-        self.view3d.set_bone_surface(poly)
         v = ct.volume
         self.status_text.setText(f"CT: {ct.label}  {v.shape[0]}×{v.shape[1]}×{v.shape[2]} voxels, "
                                  f"{'×'.join(f'{s:.2g}' for s in v.spacing)} mm")
+
+    def on_surface(self, poly):
+        """The bone surface for the 3D view is ready."""
+        self.view3d.set_bone_surface(poly)
         self.progress.hide()
         self.ready.emit()
 

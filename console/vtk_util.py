@@ -34,23 +34,15 @@ def volume_to_image(hu: np.ndarray) -> vtkImageData:
 
 def bone_surface(hu: np.ndarray, affine: np.ndarray, threshold_hu: float = 200.0,
                  max_voxel_mm: float = 2.0, target_triangles: int = 150_000, progress=None) -> vtkPolyData:
-    """Iso-surface of ``hu`` at ``threshold_hu`` in LPS mm (the affine applied to index space).
+    """Iso-surface of the patient's bone at ``threshold_hu`` in LPS mm.
 
-    The volume is block-averaged to at most ``max_voxel_mm`` first and the mesh decimated
-    to about ``target_triangles``: the 3D view needs shape, not every voxel.
+    The engine prepares the volume (``engine.ct.body_mask.surface_volume``): block-averaged
+    to at most ``max_voxel_mm``, the table, cushions and cables outside the body set to air.
+    The mesh is decimated to about ``target_triangles``: the 3D view needs shape, not voxels.
     """
-    spacing = np.linalg.norm(affine[:3, :3], axis=0)
-    f = np.maximum(1, np.floor(max_voxel_mm / spacing).astype(int))
-    a = affine.copy()
-    if (f > 1).any():
-        n = (np.array(hu.shape) // f) * f
-        v = np.asarray(hu[: n[0], : n[1], : n[2]], dtype=np.float32)
-        v = v.reshape(n[0] // f[0], f[0], n[1] // f[1], f[1], n[2] // f[2], f[2]).mean(axis=(1, 3, 5))
-        # block centre: index (f-1)/2 of the original grid
-        a[:3, :3] = affine[:3, :3] * f
-        a[:3, 3] = affine[:3, :3] @ ((f - 1) / 2.0) + affine[:3, 3]
-    else:
-        v = np.asarray(hu, dtype=np.float32)
+    from engine.ct.body_mask import surface_volume
+
+    v, a = surface_volume(hu, affine, max_voxel_mm)
     if progress:
         progress(0.3)
     fe = vtkFlyingEdges3D()

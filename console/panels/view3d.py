@@ -40,6 +40,7 @@ class View3D(QWidget):
         self.render_window.AddRenderer(self.renderer)
         self.vtk_widget.SetInteractorStyle(vtkInteractorStyleTrackballCamera())
         self.bone_actor: vtkActor | None = None
+        self._bone_wanted = True
         self._centre = np.zeros(3)
         self._radius = 300.0
         self._items: dict[str, list] = {}
@@ -66,6 +67,7 @@ class View3D(QWidget):
         prop = actor.GetProperty()
         prop.SetColor(0.93, 0.88, 0.78)
         prop.SetSpecular(0.2)
+        actor.SetVisibility(self._bone_wanted)
         self.renderer.AddActor(actor)
         self.bone_actor = actor
         b = poly.GetBounds()
@@ -74,9 +76,11 @@ class View3D(QWidget):
         self.set_preset("Surgeon")
 
     def set_bone_visible(self, visible: bool):
-        """Hide the CT until it is registered to the patient (DESIGN.md: no CT in 3D before)."""
-        if self.bone_actor is not None and bool(self.bone_actor.GetVisibility()) != bool(visible):
-            self.bone_actor.SetVisibility(bool(visible))
+        """Hide the CT until it is registered to the patient (DESIGN.md: no CT in 3D before);
+        remembered for a surface that arrives later."""
+        self._bone_wanted = bool(visible)
+        if self.bone_actor is not None and bool(self.bone_actor.GetVisibility()) != self._bone_wanted:
+            self.bone_actor.SetVisibility(self._bone_wanted)
             self.request_render()
 
     # -- scene items (CT frame, LPS mm) ------------------------------------------------

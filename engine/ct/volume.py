@@ -108,8 +108,19 @@ class Volume:
                                mode="constant", cval=outside)
 
     def content_hash(self) -> str:
-        """SHA-256 of the samples and the affine, for the session's provenance record."""
-        h = hashlib.sha256()
-        h.update(np.ascontiguousarray(self.hu).tobytes())
-        h.update(np.ascontiguousarray(self.affine).tobytes())
-        return h.hexdigest()
+        """SHA-256 of the samples (C order) and the affine, for the session's provenance
+        record and the assessment's cache key; computed once per Volume. Slab by slab, so a
+        Fortran-ordered array (as nibabel returns) is not copied whole."""
+        cached = self.__dict__.get("_content_hash")
+        if cached is None:
+            h = hashlib.sha256()
+            hu = np.asarray(self.hu)
+            if hu.flags.c_contiguous:
+                h.update(memoryview(hu).cast("B"))
+            else:
+                for i in range(hu.shape[0]):
+                    h.update(memoryview(np.ascontiguousarray(hu[i])).cast("B"))
+            h.update(np.ascontiguousarray(self.affine).tobytes())
+            cached = h.hexdigest()
+            object.__setattr__(self, "_content_hash", cached)
+        return cached

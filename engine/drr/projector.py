@@ -245,6 +245,24 @@ class Projector:
         return int(ck.count_samples(na, nb, lay.n_planes, G, kinv, view.height, view.width))
 
 
+def warm_up(threads: int = 1) -> float:
+    """Load the CPU kernels (numba's disk cache, or a first compile) by rendering a tiny
+    volume once in both modes; returns the seconds it took. Run it on a thread of its own
+    while a CT is being read, so the first preview of that CT does not wait for it."""
+    t0 = time.perf_counter()
+    hu = np.full((8, 8, 8), -1000.0, np.float32)
+    hu[2:6, 2:6, 2:6] = 400.0
+    vol = Volume(hu, np.diag([4.0, 4.0, 4.0, 1.0]))
+    from engine.geometry import intrinsics, look_at
+
+    view = View.create(intrinsics(40.0, 7.5, 7.5), 16, 16, look_at([14.0, 14.0, -200.0], [14.0, 14.0, 14.0],
+                                                                     up_hint=[0.0, -1.0, 0.0]))
+    with Projector(vol, backend="cpu", threads=threads) as p:
+        p.render(view, mode="mono")
+        p.render(view, mode="poly")
+    return time.perf_counter() - t0
+
+
 def projector_from_config(volume: Volume, drr, threads: int, labels=None) -> Projector:
     """A Projector from ``engine.config.DRRConfig``-like settings (backend, mode, step_mm,
     kvp, air_threshold_hu, bone_threshold_hu) and the config's numba thread count."""

@@ -52,7 +52,8 @@ class Console:
         if bone:                                   # as ConsoleApp does: the surface, then the stack
             from console.vtk_util import bone_surface
 
-            self.win.on_ct_loaded(ct, bone_surface(ct.volume.hu, ct.volume.affine))
+            self.win.on_ct_loaded(ct)
+            self.win.on_surface(bone_surface(ct.volume.hu, ct.volume.affine))
         self.stack = build_stack(cfg, session_folder, ct=ct, resume=resume)
         self.ctl = ConsoleController(self.win, self.stack)
         self.stack.start()

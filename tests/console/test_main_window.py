@@ -55,7 +55,8 @@ def test_bone_surface_lies_in_lps_where_the_bone_is():
 def test_3d_view_renders_the_surface(window, qtbot):
     before = vtk_pixels(window.view3d.render_window)
     vol = ellipsoid_volume()
-    window.on_ct_loaded(LoadedCT(vol, None, "test"), bone_surface(vol.hu, vol.affine))
+    window.on_ct_loaded(LoadedCT(vol, None, "test"))
+    window.on_surface(bone_surface(vol.hu, vol.affine))
     after = vtk_pixels(window.view3d.render_window)
     assert before.reshape(-1, 3).std(0).max() < 1.0   # empty scene: uniform background
     assert after.reshape(-1, 3).std(0).max() > 10.0    # the bone is drawn
