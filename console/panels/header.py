@@ -54,6 +54,10 @@ class StatusHeader(QWidget):
         return int(round(px * self._scale))
 
     def _style(self) -> None:
+        key = (self._side, self._scale)
+        if key == getattr(self, "_styled", None):
+            return
+        self._styled = key
         c = SIDE_COLOURS.get(self._side, SIDE_COLOURS[None])
         self.side.setStyleSheet(f"background: {c}; color: #ffffff; border-radius: {self._px(10)}px;"
                                 f" padding: {self._px(4)}px {self._px(18)}px; font-size: {self._px(56)}px;"

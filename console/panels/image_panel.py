@@ -122,10 +122,17 @@ class ImagePanel(QFrame):
             if pg.QtGui.QFontMetrics(f).horizontalAdvance(self.title.text()) <= room:
                 break
             size -= 1
-        self.title.setStyleSheet(f"font-size: {size}px; font-weight: 800;")
+        if size != getattr(self, "_title_px", None):
+            self._title_px = size
+            self.title.setStyleSheet(f"font-size: {size}px; font-weight: 800;")
 
     def _style(self) -> None:
+        """Border, type sizes: style sheets re-style the widget tree, so only when they change."""
         k = self._scale * (0.55 if self._compact else 1.0)
+        key = (self._state, round(k, 3))
+        if key == getattr(self, "_styled", None):
+            return
+        self._styled = key
         self.setStyleSheet(f"ImagePanel {{ border: {STATE_BORDERS.get(self._state, STATE_BORDERS['empty'])};"
                            " border-radius: 6px; }")
         self._fit_title()

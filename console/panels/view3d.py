@@ -55,6 +55,25 @@ class View3D(QWidget):
     def start(self):
         self.vtk_widget.Initialize()
         self.vtk_widget.Start()
+        self.warm_up()
+
+    def warm_up(self):
+        """Render each kind of item once, off screen of the user's attention, so their shaders
+        compile now (llvmpipe takes ~100 ms a program) and not during the procedure."""
+        from types import SimpleNamespace
+
+        from console.panels.scene3d import cannula_actors, frustum_lines, textured_detector
+
+        c = np.array([[-10, -10, 100], [10, -10, 100], [10, 10, 100], [-10, 10, 100]], float)
+        f = SimpleNamespace(source=np.zeros(3), corners=c, near=0.5 * c)     # a frustum's shape
+        actors = [frustum_lines(f), textured_detector(f, np.zeros((8, 8), np.uint8)),
+                  *cannula_actors(np.zeros(3), np.array([0.0, 0.0, 1.0]))]
+        for a in actors:
+            self.renderer.AddActor(a)
+        self.render_window.Render()
+        for a in actors:
+            self.renderer.RemoveActor(a)
+        self.render_window.Render()
 
     def set_bone_surface(self, poly):
         if self.bone_actor is not None:
