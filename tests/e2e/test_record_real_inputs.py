@@ -92,14 +92,15 @@ def test_record_real_tracker_and_dicom_on_one_clock(tmp_path, mode):
     assert set(doc["unknown_devices"]) == {"ReferenceToTracker", "StylusTipToStylus"}
     assert "Test^Phantom" not in out and "PHANTOM-0001" not in out          # identity stays in the folder
     f_true = carm.K[0, 0]
+    worst = {"mm": 0.0, "deg": 0.0, "K": 0.0, "px": 0.0}
     for (t_exp, _), shot in zip(carm.exposures, doc["shots"]):
         assert shot["flags"] == [], shot                                   # not moved, not stale
         K = np.array(shot["K"])
         assert abs(K[0, 0] / f_true - 1) <= 0.005 and abs(K[1, 1] / f_true - 1) <= 0.005   # K from the file
         T = RigidTransform(np.array(shot["T_P_source"]))
         T_true = truth.T_P_source(t_exp)
-        assert np.linalg.norm(T.t - T_true.t) <= 0.5                        # the pose of its exposure
-        assert float(rotation_angles_deg(T.R, T_true.R[None])[0]) <= 0.1
+        mm, deg = np.linalg.norm(T.t - T_true.t), float(rotation_angles_deg(T.R, T_true.R[None])[0])
+        assert mm <= 0.5 and deg <= 0.1                                    # the pose of its exposure
         img = cv2.imread(shot["image"], cv2.IMREAD_UNCHANGED)
         assert img.shape == (shot["height"], shot["width"]) == (768, 768)
         seen = dots(img)
@@ -107,6 +108,11 @@ def test_record_real_tracker_and_dicom_on_one_clock(tmp_path, mode):
         assert ok.all() and len(seen) == len(expect)
         d = np.linalg.norm(seen[:, None] - expect[None], axis=2).min(axis=1)
         assert d.max() <= 1.0, d                                           # each dot on its pixel
+        worst = {"mm": max(worst["mm"], mm), "deg": max(worst["deg"], deg),
+                 "K": max(worst["K"], abs(K[0, 0] / f_true - 1)), "px": max(worst["px"], float(d.max()))}
+    print(f"record vs truth, worst of {len(doc['shots'])} shots: {worst['mm']:.3f} mm, {worst['deg']:.4f} deg, "
+          f"K {100 * worst['K']:.3f} %, dots {worst['px']:.3f} px; clock offset {doc['clock']['offset_s']:.3f} s, "
+          f"jitter {doc['clock']['jitter_ms']} ms")
     # the journal has every shot; the patient identity is in the session folder only
     assert json.loads((tmp_path / "session" / "patient.json").read_text())["id"] == "PHANTOM-0001"
 
