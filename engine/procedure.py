@@ -220,6 +220,8 @@ class Procedure:
         """What must be answered before this exposure: the side (none selected yet) or a
         cannula on the other side than the selected one. None: shoot."""
         confirmed = set(meta.get("confirmed", ()))
+        if meta.get("purpose") == "calibration":
+            return None                          # a calibration shot belongs to no side
         wf = self.session.workflow
         if wf.active is None and "side" not in confirmed:
             return self._ask("choose_side", "No side is selected. Which side is this X-ray for?",
@@ -264,7 +266,8 @@ class Procedure:
     def _record(self, img) -> None:
         from engine.session import SessionWriteError
 
-        poses = shot_poses(self.states, img.t_exposure, self.cfg)
+        m = self.cfg.markers
+        poses = shot_poses(self.states, img.t_exposure, self.cfg, extra_markers=(m.tool, m.calibration))
         warnings = list(img.warnings)
         if img.meta.get("patient"):
             w = self.session.check_patient(img.meta["patient"])
@@ -280,7 +283,7 @@ class Procedure:
                 img.image, img.K, poses.T_P_source, tracker,
                 flags={"moved": poses.moved, "stale": poses.stale},
                 timestamps={"exposure": img.t_exposure, "utc": time.time()},
-                exposure_s=img.exposure_s,
+                exposure_s=img.exposure_s, purpose=img.meta.get("purpose"),
                 source_meta=json_safe({**{k: v for k, v in img.meta.items() if k != "patient"},
                                        "warnings": warnings}))
         except SessionWriteError as exc:
@@ -288,7 +291,8 @@ class Procedure:
             self._publish_state()
             return
         ev = self._shot_event(rec.shot_id, rec.tag, img.image, img.K, poses.T_P_source, poses.overlay_ok,
-                              poses.reasons, img.t_exposure, img.meta.get("fov_circle_px"), tuple(warnings))
+                              poses.reasons, img.t_exposure, img.meta.get("fov_circle_px"), tuple(warnings),
+                              tracker)
         self._publish(ev)
         if poses.reasons:
             self._publish(MessageEvent(self.clock(), "warn", "shot flagged, no overlay: " + "; ".join(poses.reasons)))
@@ -297,7 +301,7 @@ class Procedure:
         self._publish_state()
 
     def _shot_event(self, shot_id, tag, image, K, T_P_source, overlay_ok, reasons, t_exposure, circle,
-                    warnings=()) -> ShotEvent:
+                    warnings=(), tracker=None) -> ShotEvent:
         """The event for a shot (kept in ``self.shots``); display black outside the FOV circle."""
         from engine.xray.source import fov_mask
 
@@ -312,7 +316,8 @@ class Procedure:
         ev = ShotEvent(shot_id, tag.side, tag.view, tag.purpose, ro(image, np.float32), ro(display, np.uint8),
                        ro(K), ro(T_P_source.matrix) if T_P_source is not None else None,
                        ro(T_pre.matrix) if T_pre is not None else None, overlay_ok, tuple(reasons), t_exposure,
-                       p.shown, p.labels, p.frustum, tuple(warnings))
+                       p.shown, p.labels, p.frustum, tuple(warnings),
+                       MappingProxyType({k: ro(v) for k, v in (tracker or {}).items() if v is not None}))
         self.shots[shot_id] = ev
         return ev
 
@@ -342,7 +347,7 @@ class Procedure:
                                   np.asarray(meta["K"], float), T_P_source,
                                   T_P_source is not None and not reasons, reasons,
                                   float((meta.get("timestamps") or {}).get("exposure", 0.0)), circle,
-                                  tuple(source.get("warnings") or ()))
+                                  tuple(source.get("warnings") or ()), meta.get("tracker_poses"))
             self._publish(ev)
 
     def _store_overlays(self) -> None:

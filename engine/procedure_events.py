@@ -62,7 +62,9 @@ class ShotEvent:
     ``labels``: patient directions of ``shown``'s edges; ``frustum``: for the 3D view;
     ``T_P_source``/``T_pre_source`` (4x4) None when not anchored / not registered;
     ``overlay_ok`` False for flagged shots (``reasons``); ``warnings``: the source's and
-    the procedure's checks (geometry tags, positioner angles, patient identity)."""
+    the procedure's checks (geometry tags, positioner angles, patient identity);
+    ``tracker``: device name -> 4x4 ``T_S_<marker>`` at the exposure (C-arm, patient,
+    cannula, calibration phantom: what a calibration needs)."""
 
     shot_id: str
     side: Optional[str]
@@ -80,6 +82,7 @@ class ShotEvent:
     labels: Optional[Mapping[str, str]] = None
     frustum: Optional[Frustum] = None
     warnings: tuple = ()
+    tracker: Mapping[str, np.ndarray] = None
 
 
 @dataclass(frozen=True, eq=False)
