@@ -87,19 +87,35 @@ class ConsoleApp:
 
     def _on_loaded(self, ct):
         """The CT is read: start the stack now (the preview comes); the 3D surface follows."""
+        self.shutdown_stack()
+        self.win.on_ct_loaded(ct)
+        self._start_stack(ct)
+
+    def reconfigure(self, cfg: Config) -> None:
+        """Apply settings accepted while running (a calibration from a wizard): the stack
+        restarts on ``cfg`` and the same session goes on (resumed; its registration too)."""
+        if self.stack is None:
+            self.cfg = cfg
+            return
+        folder, ct = self.stack.session.folder, self.stack.ct
+        self.shutdown_stack()
+        self.cfg = self.win.cfg = cfg
+        self.session_folder, self.resume = folder, True
+        self._start_stack(ct)
+
+    def _start_stack(self, ct):
         from console.controller import ConsoleController
         from engine.session import SessionError
         from engine.stack import build_stack
 
-        self.shutdown_stack()
-        self.win.on_ct_loaded(ct)
         try:
             self.stack = build_stack(self.cfg, self.session_folder, ct=ct, resume=self.resume, clock=self.clock)
         except (SessionError, OSError, ValueError) as exc:
             self.win.show_banner(f"Session not started: {exc}")
             return
         self.controller = ConsoleController(self.win, self.stack)
-        self.controller.first_preview.connect(self.loader.go_on.set)   # then the 3D surface
+        if self.loader is not None:
+            self.controller.first_preview.connect(self.loader.go_on.set)   # then the 3D surface
         self.stack.start()
         self.win.status_text.setText(f"Session: {self.stack.session.folder}")
 

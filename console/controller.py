@@ -102,23 +102,32 @@ class ConsoleController(QObject):
                            (ErrorEvent, self.on_error)):
             b.on(kind, slot)
         self._unsub = [stack.engine.subscribe(b.post), stack.procedure.subscribe(b.post)]
-        win.workflow_bar.action.connect(self.on_action)
-        win.workflow_bar.side_selected.connect(lambda s: self.stack.procedure.do("select_side", s))
-        win.confirm_bar.answered.connect(
-            lambda rid, answer: self.stack.procedure.do("confirm", {"id": rid, "answer": answer}))
+        self._links = []          # window signals -> this controller: cut on detach (a new stack, a new controller)
+        self._link(win.workflow_bar.action, self.on_action)
+        self._link(win.workflow_bar.side_selected, lambda s: self.stack.procedure.do("select_side", s))
+        self._link(win.confirm_bar.answered,
+                   lambda rid, answer: self.stack.procedure.do("confirm", {"id": rid, "answer": answer}))
         win.backend_label.setText(f"backend {stack.projector.backend}" if stack.projector else "backend —")
         if win.demo_controls is not None and stack.sim is not None:
             dc = win.demo_controls
-            dc.carm_changed.connect(self.on_carm_controls)
-            dc.tool_changed.connect(self.on_tool_controls)
-            dc.faults_changed.connect(lambda f: self.stack.sim.set_faults(**f))
+            self._link(dc.carm_changed, self.on_carm_controls)
+            self._link(dc.tool_changed, self.on_tool_controls)
+            self._link(dc.faults_changed, lambda f: self.stack.sim.set_faults(**f))
             self.on_carm_controls(dc.carm())
             self.on_tool_controls(dc.tool())
+
+    def _link(self, signal, slot) -> None:
+        signal.connect(slot)
+        self._links.append((signal, slot))
 
     def detach(self):
         for u in self._unsub:
             u()
         self._unsub = []
+        for signal, slot in self._links:
+            signal.disconnect(slot)
+        self._links = []
+        self.block_meter._timer.stop()
 
     # -- operator actions ---------------------------------------------------------------
     def on_action(self, name: str):

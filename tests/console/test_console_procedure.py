@@ -351,3 +351,32 @@ def test_resumed_session_shows_its_accepted_shots_again(qtbot, tmp_path, phantom
         assert c.ctl.state.step == "teardrop"
     finally:
         c.close()
+
+
+def test_a_restarted_stack_has_one_controller_on_the_buttons(qtbot, tmp_path, phantom):
+    """reconfigure (a calibration accepted) restarts the stack on the same session: the old
+    controller must let go of the window's buttons, or a click would act twice."""
+    from console.app import ConsoleApp
+
+    vol, plans = phantom
+    cfg = console_config(tmp_path)
+    make_app()
+    capp = ConsoleApp(cfg, session_folder=tmp_path / "s", ct=LoadedCT(vol, plans, "phantom 2 mm"))
+    qtbot.addWidget(capp.win)
+    capp.start()
+    try:
+        assert capp.wait_until_running(60)
+        first = capp.stack
+        capp.reconfigure(cfg)
+        assert capp.stack is not first and capp.stack.session.folder == tmp_path / "s"
+        qtbot.mouseClick(capp.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
+        assert capp.stack.procedure.wait_until_idle(10)
+        qtbot.waitUntil(lambda: capp.controller.state is not None and capp.controller.state.side == "left",
+                        timeout=5000)
+        journal = (tmp_path / "s" / "journal.jsonl").read_text().splitlines()
+        actions = [line for line in journal if '"select_side"' in line]
+        assert len(actions) == 1 and any('"resumed"' in line for line in journal)
+    finally:
+        capp.win.close()
+        capp.shutdown()
+        capp.win.view3d.close_vtk()
