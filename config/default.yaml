@@ -110,6 +110,18 @@ assessment:                 # maximum safe screw diameter (engine/assessment; DE
   lengths_mm: [60, 90]
   entry_search_mm: 150      # live cannula axis: how far ahead of the tip the bone surface is sought
   cache_folder: ~/.cache/xguidear/distance-maps   # one distance map per CT and mask settings
+  planned_screw_diameter_mm: 7.5   # live verdict: "tight" (amber) below this + tight_margin_mm,
+  tight_margin_mm: 1.0             # "breach" (red) when the screw's axis enters the wall, else "ok"
+  planned_screw_length_mm: 90      # the screw the verdict is for (one of lengths_mm)
+
+guidance:                   # target C-arm poses for AP, inlet, teardrop; the move left (engine/guidance.py)
+  inlet_tilt_deg: 22.5      # the demo phantom's anterior S1 and S2 cortices overlap at 22.5 deg (clinical 12-38)
+  posterior_pre: [0.0, 1.0, 0.0]   # the pelvis's posterior and superior axes in the CT (LPS)
+  superior_pre: [0.0, 0.0, 1.0]
+  tolerance_deg: 1.0        # view reached: orbital and angular within this ...
+  tolerance_mm: 5.0         # ... and lift, in/out and the wig-wag's isocentre travel within this
+  T_S_Base: null            # C-arm base in the tracker frame; null: the simulated OR's (sim) or a reference pose
+  target_view_drr: true     # render the target view's DRR beside the live preview
 
 threads: {numba: 2, torch: 1}
 

@@ -315,6 +315,13 @@ class AssessmentConfig:
     lengths_mm: list[Annotated[float, Range(1, 300)]] = field(default_factory=lambda: [60.0, 90.0])
     entry_search_mm: Annotated[float, Range(1, 500)] = 150.0  # live axis: how far ahead of the tip bone is sought
     cache_folder: str = "~/.cache/xguidear/distance-maps"
+    # the live verdict (engine/assessment/verdict.py): "breach" when the planned screw's
+    # axis enters the wall, "tight" below the planned diameter + ``tight_margin_mm``, else
+    # "ok"; for the screw of ``planned_screw_length_mm`` (one of lengths_mm). DESIGN.md's
+    # S2AI priors: 60-90 mm long, 7.5-9.5 mm in diameter.
+    planned_screw_diameter_mm: Annotated[float, Range(1, 20)] = 7.5
+    planned_screw_length_mm: Annotated[float, Range(1, 300)] = 90.0
+    tight_margin_mm: Annotated[float, Range(0, 10)] = 1.0
 
     def validate(self) -> str | None:
         if not self.lengths_mm:
@@ -322,6 +329,40 @@ class AssessmentConfig:
         short = [L for L in self.lengths_mm if L <= self.exclude_mm]
         if short:
             return f"lengths_mm: {short[0]:g} mm is not longer than exclude_mm ({self.exclude_mm:g} mm)"
+        if self.planned_screw_length_mm not in self.lengths_mm:
+            return (f"planned_screw_length_mm: {self.planned_screw_length_mm:g} mm is not one of lengths_mm "
+                    f"({', '.join(f'{v:g}' for v in self.lengths_mm)})")
+        return None
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Guidance to the standard views (engine/guidance.py): target C-arm poses and the move left.
+
+    ``inlet_tilt_deg``: the inlet's caudal tilt from AP (DESIGN.md: ~25 deg, clinical
+    12-38); ``posterior_pre`` / ``superior_pre``: the pelvis's axes in the CT (LPS; the
+    defaults are the CT's own axes, right for a pelvis scanned square). A view is reached
+    when orbital and angular are within ``tolerance_deg`` and lift, in/out and the wig-wag's
+    isocentre travel within ``tolerance_mm``. ``T_S_Base``: the C-arm kinematic model's
+    base in the tracker frame (engine/tracking/carm_kinematics.py); None: the simulated
+    OR's (its room is the tracker frame) when ``tracking.source`` is ``sim``, otherwise
+    unknown until set from a reference pose (``Procedure.do("carm_reference", joints)``).
+    """
+
+    inlet_tilt_deg: Annotated[float, Range(0, 60)] = 25.0
+    posterior_pre: Vec3 = (0.0, 1.0, 0.0)
+    superior_pre: Vec3 = (0.0, 0.0, 1.0)
+    tolerance_deg: Annotated[float, Range(0.01, 30)] = 1.0
+    tolerance_mm: Annotated[float, Range(0.1, 200)] = 5.0
+    T_S_Base: Optional[Mat4] = None
+    target_view_drr: bool = True                      # render the target view's DRR once per step
+
+    def validate(self) -> str | None:
+        p, s = np.asarray(self.posterior_pre, float), np.asarray(self.superior_pre, float)
+        if np.linalg.norm(p) < 1e-6 or np.linalg.norm(s) < 1e-6:
+            return "posterior_pre: the pelvis axes must be non-zero vectors"
+        if np.linalg.norm(np.cross(p, s)) < 0.5 * np.linalg.norm(p) * np.linalg.norm(s):
+            return "superior_pre: must be within 60 degrees of perpendicular to posterior_pre"
         return None
 
 
@@ -370,6 +411,7 @@ class Config:
     registration: Registration = field(default_factory=lambda: Registration(state="unknown"))
     drr: DRRConfig = field(default_factory=DRRConfig)
     assessment: AssessmentConfig = field(default_factory=AssessmentConfig)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     threads: Threads = field(default_factory=Threads)
     ui: UIConfig = field(default_factory=UIConfig)
     session: SessionConfig = field(default_factory=SessionConfig)

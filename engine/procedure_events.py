@@ -15,6 +15,9 @@ import numpy as np
 from engine.augmentation import TrajectoryOverlay
 from engine.presentation import Frustum
 
+# the verdict's colour on the shot panels and in 3D (issue 12: red breach, amber tight, green ok)
+VERDICT_COLOURS = {"ok": "green", "tight": "amber", "breach": "red"}
+
 
 @dataclass(frozen=True)
 class ConfirmRequest:
@@ -46,6 +49,11 @@ class ProcedureState:
     capture_stopped: Optional[str]
     confirm: Optional[ConfirmRequest] = None
     summaries: Mapping[str, Mapping] = None
+    # side -> {"predicted": {"60": mm, "90": mm} or None, "achieved": ... or None}: the safe
+    # diameters journaled at Start drilling (the cannula's axis then) and Drilling done
+    safe_diameters: Mapping[str, Mapping] = None
+    # the view whose accepted pose guidance is returning to ("Return to AP"), else None
+    returning_to: Optional[str] = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +104,10 @@ class OverlayEvent:
     overlays: Mapping[str, TrajectoryOverlay]
     hidden: Mapping[str, str]
     tool_state: str
+    # the trajectory's colour in the drill step: the live assessment's verdict ("ok" |
+    # "tight" | "breach") and its colour ("green" | "amber" | "red"); None: not assessed
+    verdict: Optional[str] = None
+    colour: Optional[str] = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,3 +133,122 @@ class RegistrationEvent:
     method: str
     details: Mapping
     T_pre_P: Optional[np.ndarray] = None
+
+
+@dataclass(frozen=True, eq=False)
+class AssessmentEvent:
+    """The safe screw diameter of the cannula's trajectory (``engine.assessment.live``).
+
+    ``kind``: "live" (the drill step, at the tracker's rate), "predicted" (journaled at
+    Start drilling) or "achieved" (journaled at Drilling done). ``status``: "ok" (assessed),
+    "no_bone" (the axis meets no bone within ``assessment.entry_search_mm``), "not_tracked"
+    (cannula or patient marker not ok, or no registration), "not_ready" (the distance map
+    is still being built), "error". When ``status`` is "ok": ``results`` one
+    ``engine.assessment.LengthResult`` per screw length (``max_safe_diameter_mm``,
+    ``narrowest_at_mm`` from the entry, ``narrowest_point``, ``breach``, ``beyond_ct``);
+    ``diameters_mm`` {"60": d, "90": d}; ``narrowest_depth_mm`` likewise; ``entry_pre``
+    where the axis meets the bone surface and ``direction_pre`` (CT LPS mm, unit);
+    ``verdict`` for the planned screw (``verdict_length_mm``, ``planned_diameter_mm``):
+    "breach" (red: its axis enters the cortical wall), "tight" (amber: below the planned
+    diameter + ``tight_margin_mm``) or "ok" (green); ``colour`` its colour name.
+    ``t_pose``: when the assessed tool pose was published; ``compute_ms``: the query's time.
+    """
+
+    t: float
+    side: Optional[str]
+    kind: str
+    status: str
+    reason: str = ""
+    verdict: Optional[str] = None
+    colour: Optional[str] = None
+    diameters_mm: Mapping[str, float] = None
+    narrowest_depth_mm: Mapping[str, float] = None
+    results: tuple = ()
+    entry_pre: Optional[np.ndarray] = None
+    direction_pre: Optional[np.ndarray] = None
+    tip_pre: Optional[np.ndarray] = None
+    planned_diameter_mm: float = 0.0
+    tight_margin_mm: float = 0.0
+    verdict_length_mm: float = 0.0
+    t_pose: float = 0.0
+    compute_ms: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class JointDelta:
+    """One C-arm joint's move left to the target view: ``delta`` (target − now) in ``unit``
+    ("deg" for orbital and angular; "mm" for lift, in/out and the wig-wag, given as the
+    isocentre's travel of the swivel); ``reached`` when ``|delta| <= tolerance``; ``label``
+    the joint's name as printed; ``hint`` what the delta's sign asks for ("cranial", "up")."""
+
+    joint: str
+    label: str
+    delta: float
+    unit: str
+    tolerance: float
+    reached: bool
+    hint: str
+
+
+@dataclass(frozen=True, eq=False)
+class GuidanceEvent:
+    """Guidance to a view (``engine.guidance``), on every tracking batch while a target is set.
+
+    ``view`` and ``mode``: "standard" (the step's view while hunting), "return" (the stored
+    pose of accepted shot ``shot_id``: "Return to AP") or "off" (no target: nothing to
+    show). ``status``: "ok", "not_tracked" (C-arm or patient marker not ok), "no_base" (the
+    C-arm's base frame is not known), "no_registration", "no_plan", "unreachable" (the view
+    is outside the C-arm's limits; ``reason`` says which joint). With "ok": ``deltas`` one
+    :class:`JointDelta` per joint (orbital, angular, lift, wigwag, inout), ``reached`` when
+    all are within tolerance, the joints now / of the target / their difference
+    (``CArmJoints``, wig-wag in degrees), ``T_pre_source_target`` (4x4, CT) the target
+    source pose and ``model_residual_deg`` how far the tracked pose is off the kinematic
+    model (a moved C-arm base shows here)."""
+
+    t: float
+    side: Optional[str]
+    view: Optional[str]
+    mode: str
+    status: str
+    reason: str
+    deltas: tuple
+    reached: bool
+    joints_now: object
+    joints_target: object
+    joints_delta: object
+    shot_id: Optional[str] = None
+    T_pre_source_target: Optional[np.ndarray] = None
+    model_residual_deg: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class TargetViewEvent:
+    """The DRR of the target view, for a panel beside the live preview: rendered once per
+    step (the step's standard view at its target pose). ``image`` uint8 in the detector
+    frame, ``shown``/``labels`` as displayed (``engine.presentation``), ``K`` its
+    intrinsics, ``T_pre_source`` (4x4). ``image`` None with ``reason`` when it could not be
+    rendered (no registration, patient not tracked, view out of reach); ``view`` None:
+    no target view now (clear the panel)."""
+
+    t: float
+    side: Optional[str]
+    view: Optional[str]
+    T_pre_source: Optional[np.ndarray]
+    image: Optional[np.ndarray]
+    shown: Optional[np.ndarray] = None
+    labels: Optional[Mapping[str, str]] = None
+    K: Optional[np.ndarray] = None
+    reason: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class StoredViewEvent:
+    """"Return to <view>": the accepted shot guidance now returns to, to show beside the
+    live preview (``shot``: its ShotEvent, also published before); ``shot`` None and
+    ``view`` None when the return ends."""
+
+    t: float
+    side: Optional[str]
+    view: Optional[str]
+    shot_id: Optional[str]
+    shot: Optional[ShotEvent]

@@ -130,6 +130,25 @@ class CArmKinematics:
     def beam_direction(self, j: CArmJoints) -> np.ndarray:
         return self.rotation(j)[:, 2]
 
+    def inverse(self, T_S_Source: RigidTransform) -> tuple[CArmJoints, float]:
+        """The joints whose source pose is ``T_S_Source`` (room mm), and how far (°) its
+        roll about the beam is from theirs (0 for a pose the model can make).
+
+        Closed form: the isocentre (``source_to_isocenter_mm`` along the beam) gives
+        wig-wag, in/out and lift; the beam in the arm's frame gives orbital (within ±90°)
+        and angular. Limits are not checked. A pose off the model (a calibration error, a
+        wrong base frame) still gets the joints of its isocentre and beam; its roll
+        residual says by how much the rest misses.
+        """
+        R, t = T_S_Source.R, T_S_Source.t
+        ww, inout, lift = self._place(t + self.source_to_isocenter_mm * R[:, 2])
+        orbital, angular = self._angles(R[:, 2], ww)
+        j = CArmJoints(orbital=orbital, angular=angular, lift=lift, wigwag=ww, inout=inout)
+        # the angle from the chord (|R_a - R_b|_F = 2 sqrt(2) sin(angle / 2)): exact near 0,
+        # where the trace's arccos loses half the digits
+        chord = np.linalg.norm(self.rotation(j) - R) / (2.0 * np.sqrt(2.0))
+        return j, float(np.degrees(2.0 * np.arcsin(min(1.0, chord))))
+
     def solve(self, direction_S, through_S, near: CArmJoints | None = None) -> CArmJoints:
         """Joints whose principal ray runs along ``direction_S`` (source -> detector, room
         frame) through ``through_S`` (room mm), within the limits.

@@ -26,6 +26,9 @@ def test_default_config_parses_with_demo_values():
     assert len(cfg.sha256) == 64 and cfg.ct.allow_non_ct is False
     a = cfg.assessment                  # DESIGN.md "assess": HU >= 150, 2 mm wall, 60/90 mm
     assert (a.bone_hu, a.cortex_mm, a.exclude_mm, a.lengths_mm) == (150.0, 2.0, 20.0, [60.0, 90.0])
+    assert (a.planned_screw_diameter_mm, a.tight_margin_mm, a.planned_screw_length_mm) == (7.5, 1.0, 90.0)
+    g = cfg.guidance                    # the demo phantom's inlet; 1 deg / 5 mm reached; the sim's base
+    assert (g.inlet_tilt_deg, g.tolerance_deg, g.tolerance_mm, g.T_S_Base) == (22.5, 1.0, 5.0, None)
 
 
 def test_intrinsics_match_hand_computed_numbers_and_the_detector_geometry():
@@ -76,6 +79,11 @@ def write(tmp_path, text, name="c.yaml"):
     ("assessment: {lengths_mm: []}", "assessment.lengths_mm", "at least one"),
     ("assessment: {component_fraction: 0}", "assessment.component_fraction", "> 0"),
     ("assessment: {closing_mm: -1}", "assessment.closing_mm", ">= 0"),
+    ("assessment: {planned_screw_length_mm: 80}", "assessment.planned_screw_length_mm", "not one of lengths_mm"),
+    ("assessment: {planned_screw_diameter_mm: 0}", "assessment.planned_screw_diameter_mm", ">= 1"),
+    ("guidance: {tolerance_deg: 0}", "guidance.tolerance_deg", ">= 0.01"),
+    ("guidance: {superior_pre: [0, 1, 0]}", "guidance.superior_pre", "perpendicular"),
+    ("guidance: {posterior_pre: [0, 0, 0]}", "guidance.posterior_pre", "non-zero"),
 ])
 def test_bad_values_name_file_key_and_problem(tmp_path, text, key, words):
     p = write(tmp_path, text)
