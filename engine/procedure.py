@@ -8,7 +8,10 @@ events (``engine.procedure_events``) to subscribers (called on the worker thread
 the engine thread for the live overlays and side check of :mod:`engine.procedure_live`;
 the Qt bridge re-posts them). Every decision the console shows is made here: what is
 allowed, which shots are in view, the side check, the questions to answer before a
-capture (:class:`ConfirmRequest`: never a modal dialog), each shot's checks.
+capture (:class:`ConfirmRequest`: never a modal dialog), each shot's checks, the view
+guidance and "Return to" (``engine.guidance_live``), the live safe-diameter assessment in
+the drill step and the predicted / achieved trajectories journaled at Start drilling /
+Drilling done (``engine.assessment.live``).
 An exposure is never refused: a capture always ends as a recorded shot (or, when the disk
 fails, as an error that stops capture with nothing already written lost).
 """
@@ -24,10 +27,13 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from engine.assessment.live import LiveAssessment, tracked_axis
 from engine.config import Config
 from engine.drr.display import DisplaySettings, to_display
 from engine.events import ErrorEvent, ro
 from engine.geometry import RigidTransform
+from engine.guidance import view_centres
+from engine.guidance_live import GuidanceLive
 from engine.presentation import present
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
                                      ShotEvent)
@@ -48,12 +54,16 @@ class Procedure:
 
     ``states``: the engine's marker watchdog (read only: pose history for the shot-pose
     rule); ``registration``: the registration's owner (``T_pre_source`` of shots);
-    ``midline``: the patient's midline (CT LPS x, mm) for the side check.
+    ``midline``: the patient's midline (CT LPS x, mm) for the side check; ``ct`` the
+    session's ``LoadedCT`` (its plans and volume: guidance to the standard views and the
+    live assessment; None: neither) and ``ct_hash`` its ``content_hash()`` if known;
+    ``target_renderer(T_pre_source) -> uint8`` the target view's DRR (None: none).
     """
 
     def __init__(self, cfg: Config, session, xray_source, states, *,
                  registration: Optional[CurrentRegistration] = None, midline: float = 0.0,
-                 clock: Callable[[], float] = time.monotonic, poll_s: float = 0.05):
+                 clock: Callable[[], float] = time.monotonic, poll_s: float = 0.05, ct=None,
+                 ct_hash: Optional[str] = None, target_renderer: Optional[Callable] = None):
         self.cfg = cfg
         self.session = session
         self.xray = xray_source
@@ -74,6 +84,13 @@ class Procedure:
         self._confirm_ids = 0
         self._positioner = PositionerCheck(cfg.xray.dicom.positioner_tolerance_deg)
         self.live = LiveView(cfg, midline, self._publish, clock)
+        self.assessment = None if ct is None else LiveAssessment(cfg, ct.volume, self._publish, ct_hash=ct_hash,
+                                                                  clock=clock)
+        if self.assessment is not None:
+            self.live.verdict_source = self.assessment.latest
+        centres = {} if ct is None else view_centres(ct.plans, ct.volume.center_lps(), cfg.ct.path == "phantom")
+        self.guidance = GuidanceLive(cfg, self._publish, self.registration, ct.plans if ct else None, centres,
+                                     target_renderer, clock)
         self.shots: dict[str, ShotEvent] = {}
         self._unsub_reg = self.registration.subscribe(lambda info: self.do("_registration", info))
 
@@ -83,8 +100,15 @@ class Procedure:
         return lambda: self._subs.remove(cb)
 
     def attach(self, engine) -> Callable[[], None]:
-        """Hear the engine's tracking and tool events (the live overlays and side check)."""
-        return engine.subscribe(self.live.on_event)
+        """Hear the engine's tracking and tool events (the live overlays and side check, the
+        guidance, the live assessment)."""
+        parts = [self.live, self.guidance] + ([self.assessment] if self.assessment else [])
+        unsubs = [engine.subscribe(x.on_event) for x in parts]
+
+        def detach() -> None:
+            for u in unsubs:
+                u()
+        return detach
 
     def _publish(self, ev) -> None:
         for cb in list(self._subs):
@@ -99,6 +123,9 @@ class Procedure:
         if self._thread is not None:
             return
         self.xray.start()
+        if self.assessment is not None:
+            self.assessment.start()          # builds (or loads) the distance map on its own thread
+        self.guidance.start()
         self._republish_recorded()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="procedure", daemon=True)
@@ -115,11 +142,17 @@ class Procedure:
         ok = not self._thread.is_alive()
         self._thread = None
         self.xray.stop()
+        ok = self.guidance.stop() and ok
+        if self.assessment is not None:
+            ok = self.assessment.stop() and ok
         return ok
 
     def do(self, action: str, arg=None) -> None:
-        """Queue an operator action (``capture``, ``accept``, ... as in Session.do, and
-        ``confirm`` with ``{"id", "answer"}``). Any thread."""
+        """Queue an operator action (``capture``, ``accept``, ... as in Session.do;
+        ``confirm`` with ``{"id", "answer"}``; ``return_to`` with a view ("ap", "inlet",
+        "teardrop": guide back to the side's accepted shot of it) or None (end the return);
+        ``carm_reference`` with the C-arm's joint readings now ({"orbital": deg, ...}: its
+        base frame for guidance). Any thread."""
         with self._lock:
             self._busy += 1
         self._q.put((action, arg))
@@ -170,14 +203,68 @@ class Procedure:
             self._answer(arg or {})
         elif action == "export_report":
             self._export(arg)
+        elif action == "return_to":
+            self._return_to(arg)
+        elif action == "carm_reference":
+            self._carm_reference(arg)
         else:
             try:
+                side = self.session.workflow.active
                 self.session.do(action, arg)
                 if action == "start_drilling":
                     self._store_overlays()
+                    self._journal_trajectory("predicted", side)
+                elif action == "drilling_done":
+                    self._journal_trajectory("achieved", side)
             except WorkflowError as exc:
                 self._publish(MessageEvent(self.clock(), "warn", exc.reason))
             self._publish_state()
+
+    def _return_to(self, view) -> None:
+        wf = self.session.workflow
+        s = wf.side()
+        why = self.guidance.return_to(wf.active, s.step if s else None, view, dict(s.accepted) if s else {},
+                                      self.shots)
+        if why:
+            self._publish(MessageEvent(self.clock(), "warn", why))
+        self._publish_state()
+
+    def _carm_reference(self, joints) -> None:
+        from engine.tracking.carm_kinematics import CArmJoints
+
+        pose = self.states.pose_at_exposure(self.cfg.markers.carm, self.clock())
+        try:
+            j = CArmJoints(**{k: float(v) for k, v in dict(joints or {}).items()})
+        except (TypeError, ValueError) as exc:
+            self._publish(MessageEvent(self.clock(), "warn", f"C-arm reference not taken: {exc}"))
+            return
+        if pose.T is None or pose.stale or pose.moved:
+            self._publish(MessageEvent(self.clock(), "warn", "C-arm reference not taken: the C-arm marker must be "
+                                                             "tracked and still"))
+            return
+        self.guidance.set_reference(j, pose.T)
+        self._publish(MessageEvent(self.clock(), "info", "C-arm base frame set from the reference pose"))
+
+    def _journal_trajectory(self, kind: str, side: Optional[str]) -> None:
+        """Assess the tracked cannula's axis now and journal it (``predicted`` at Start
+        drilling, ``achieved`` at Drilling done: the report's safe diameter)."""
+        from engine.session import SessionWriteError
+
+        if self.assessment is None or side is None:
+            return
+        tip, axis, why = tracked_axis(self.states, self.cfg.markers, self.registration.T_P_Pre, self.live.tool,
+                                      self.clock())
+        ev = self.assessment.assess(side, kind, tip, axis, self.clock()) if tip is not None else None
+        if ev is None or ev.status != "ok":
+            self._publish(MessageEvent(self.clock(), "warn", f"the {kind} trajectory was not assessed: "
+                                                             f"{why or ev.reason}"))
+            return
+        details = {"entry_mm": ev.entry_pre.tolist(), "direction": ev.direction_pre.tolist(), "verdict": ev.verdict,
+                   "narrowest_at_mm": dict(ev.narrowest_depth_mm), "tip_mm": ev.tip_pre.tolist()}
+        try:
+            self.session.record_assessment(side, ev.diameters_mm, kind=kind, details=json_safe(details))
+        except SessionWriteError as exc:
+            self._publish(MessageEvent(self.clock(), "error", f"the {kind} trajectory not journaled: {exc}"))
 
     def _export(self, folder) -> None:
         from engine.report import build_report, write_exports
@@ -372,7 +459,15 @@ class Procedure:
         if not getattr(self.xray, "can_shoot", False):
             allowed["capture"] = (False, f"exposures come from the C-arm ({self.xray.name})")
         pending = side.pending if side else None
+        step = side.step if side else None
+        accepted = dict(side.accepted) if side else {}
+        if self.assessment is not None:
+            self.assessment.set_active(wf.active if step == "drill" else None)
+        self.guidance.update(wf.active, step, accepted, self.shots)
+        allowed.update(self.guidance.allowed(wf.active, accepted, self.shots))
         summaries = {s: MappingProxyType(wf.summary(s)) for s in wf.sides if wf.sides[s].step == "done"}
+        safe = {s: MappingProxyType({"predicted": self.session.predicted_assessments.get(s),
+                                     "achieved": self.session.assessments.get(s)}) for s in wf.sides}
         st = ProcedureState(
             t=self.clock(), side=wf.active, step=side.step if side else None,
             view_state=wf.view_state(), allowed=MappingProxyType(allowed),
@@ -380,7 +475,8 @@ class Procedure:
             accepted=MappingProxyType({s: MappingProxyType(dict(wf.sides[s].accepted)) for s in wf.sides}),
             pending=pending, drilling=bool(side and side.drill == "drilling"),
             capture_stopped=self.session.capture_stopped, confirm=self._confirm,
-            summaries=MappingProxyType(summaries))
+            summaries=MappingProxyType(summaries), safe_diameters=MappingProxyType(safe),
+            returning_to=self.guidance.returning_to)
         self._state = st
         self.live.set_view(wf.active, self._in_view(wf.active, pending))
         self._publish(st)

@@ -5,6 +5,8 @@ the shots the console shows (the active side's accepted views and the pending or
 shot: paper eqs. 5–7, patient-anchored, ``engine.augmentation``) and publishes an
 :class:`OverlayEvent`; on every tool pose it judges which side of the patient's midline
 the cannula tip is on and publishes a :class:`SideCheckEvent` when the verdict changes.
+In the drill step the overlays carry the live assessment's verdict and colour
+(``verdict_source``, ``engine.assessment.live``).
 The procedure thread tells it which shots are in view (:meth:`set_view`). Publishing goes
 to the procedure's subscribers (the Qt bridge posts, so any thread is fine).
 """
@@ -60,6 +62,8 @@ class LiveView:
         self._cannula: Optional[str] = None
         self._had_shots = True
         self.last_poses: tuple = (None, None, "lost")        # (T_S_P, T_S_T, tool state)
+        # the live assessment's latest event (``LiveAssessment.latest``): the trajectory's colour
+        self.verdict_source: Optional[Callable] = None
 
     # -- from the procedure thread ------------------------------------------------------
     def set_view(self, side: Optional[str], shots: Mapping[str, ShotEvent]) -> None:
@@ -116,7 +120,9 @@ class LiveView:
                 hidden[sid] = why
             else:
                 overlays[sid] = ov
-        self._publish(OverlayEvent(self.clock(), MappingProxyType(overlays), MappingProxyType(hidden), tool_state))
+        a = self.verdict_source() if self.verdict_source is not None else None
+        self._publish(OverlayEvent(self.clock(), MappingProxyType(overlays), MappingProxyType(hidden), tool_state,
+                                   a.verdict if a is not None else None, a.colour if a is not None else None))
 
     def _judge_side(self) -> None:
         with self._lock:

@@ -34,6 +34,7 @@ def build_report(session, include_patient_identity: bool = False) -> dict:
             continue
         summary = wf.summary(side, now=session.last_t)
         summary["max_safe_diameter_mm"] = session.assessments.get(side)
+        summary["predicted_safe_diameter_mm"] = getattr(session, "predicted_assessments", {}).get(side)
         summary["accepted_verification_shots"] = [r.shot_id for r in wf.shots.values()
                                                    if r.tag.purpose == "verification"
                                                    and r.status.get(side) == ACCEPTED]
@@ -85,6 +86,11 @@ def format_text(report: dict) -> str:
                      f"{_mm(md, '60'):>27}{_mm(md, '90'):>10}")
     if not report["sides"]:
         lines.append("(no side was started)")
+    for side, d in report["sides"].items():
+        pd = d.get("predicted_safe_diameter_mm")
+        if pd:
+            lines.append(f"{side.capitalize()}: max safe diameter predicted at Start drilling "
+                         f"{_mm(pd, '60')} (60 mm), {_mm(pd, '90')} (90 mm)")
     lines += ["", f"{'Side':<7}{'View':<10}{'X-rays':>7}{'hunting':>9}{'verif.':>8}{'accepted':>10}"
                   f"{'rejected':>10}{'retaken':>9}{'pending':>9}"]
     for side, d in report["sides"].items():
@@ -113,7 +119,8 @@ def format_csv(report: dict) -> str:
     """One row per side (Table I's row): per-view counts, totals, phase times, diameters."""
     cols = ["side", "status"] + [f"{v}_{f}" for v in VIEWS for f in CSV_VIEW_FIELDS] + \
         ["total_xrays", "fluoro_time_s_estimated"] + [f"{p}_s" for p in PHASES] + \
-        ["total_time_s", "max_safe_diameter_60_mm", "max_safe_diameter_90_mm", "notice"]
+        ["total_time_s", "max_safe_diameter_60_mm", "max_safe_diameter_90_mm",
+         "predicted_safe_diameter_60_mm", "predicted_safe_diameter_90_mm", "notice"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
@@ -124,7 +131,9 @@ def format_csv(report: dict) -> str:
             row += [c["by_purpose"]["hunting"] if f == "hunting" else c[f] for f in CSV_VIEW_FIELDS]
         md = d["max_safe_diameter_mm"] or {}
         row += [d["total_xrays"], d["fluoro_time_s_estimated"]] + [d["phase_times_s"][p] for p in PHASES]
-        row += [d["total_time_s"], md.get("60", ""), md.get("90", ""), report["notice"]]
+        pd = d.get("predicted_safe_diameter_mm") or {}
+        row += [d["total_time_s"], md.get("60", ""), md.get("90", ""), pd.get("60", ""), pd.get("90", ""),
+                report["notice"]]
         w.writerow(row)
     return buf.getvalue()
 

@@ -57,7 +57,7 @@ def _xray_table(report: dict) -> list[str]:
     head = "".join(f"<th>{VIEW_NAMES[v]}</th>" for v in VIEWS)
     out = ['<table id="xrays"><tr><th class="l">Side</th>' + head + "<th>Total</th>"
            "<th>Fluoroscopy (est.)</th><th>Total time</th><th>Max safe diameter, 60 mm screw</th>"
-           "<th>90 mm screw</th></tr>"]
+           "<th>90 mm screw</th><th>Predicted at Start drilling, 60 / 90 mm</th></tr>"]
     for side, d in report["sides"].items():
         md = d["max_safe_diameter_mm"] or {}
         cells = [_td(side.capitalize(), left=True)]
@@ -67,6 +67,9 @@ def _xray_table(report: dict) -> list[str]:
                   _td(f"{d['total_time_s']:.1f} s", f"{side}.total_time_s")]
         cells += [_td(f"{md[k]:.2f} mm" if k in md else "–", f"{side}.max_safe_diameter_mm.{k}")
                   for k in ("60", "90")]
+        pd = d.get("predicted_safe_diameter_mm") or {}
+        cells.append(_td(" / ".join(f"{pd[k]:.2f}" if k in pd else "–" for k in ("60", "90"))
+                         + (" mm" if pd else ""), f"{side}.predicted_safe_diameter_mm"))
         out.append("<tr>" + "".join(cells) + "</tr>")
     return out + ["</table>"]
 

@@ -10,7 +10,8 @@ what was written stays; reopen the session once the disk is fixed.
 
 Journal records (one JSON object a line; ``seq``, ``t`` = session seconds, ``utc``):
 ``capture`` {shot, tag, exposure_s[, recovered]}, ``action`` {action, arg},
-``assessment`` {side, max_safe_diameter_mm: {"60": d, "90": d}}, ``overlay`` {shot, points},
+``assessment`` {side, kind ("achieved" | "predicted"; absent: achieved), max_safe_diameter_mm:
+{"60": d, "90": d}[, details]}, ``overlay`` {shot, points},
 ``registration`` {method, T_P_Pre, details},
 ``resumed`` {software_version}, ``closed``. Session time runs on ``clock`` (monotonic) and
 continues after a resume from the last journaled time (the crash gap is not counted).
@@ -32,7 +33,7 @@ from typing import Callable, Mapping, Optional
 import numpy as np
 
 from engine.session_provenance import close_log, file_sha256, open_log, software_version, utc_now
-from engine.session_replay import SCHEMA, RecordedSession, read_header
+from engine.session_replay import ASSESSMENT_KINDS, SCHEMA, RecordedSession, read_header
 from engine.session_store import (JOURNAL_FILE, LOG_FILE, PATIENT_FILE, SESSION_FILE, SHOTS_DIR, Journal,
                                   SessionError, SessionWriteError, atomic_write, check_free_space,
                                   incomplete_shots, make_private_dir, matrix_json, polyline_json,
@@ -258,13 +259,20 @@ class Session(RecordedSession, NamedActions):
             out["capture"] = Allowed(False, f"capture stopped: {self.capture_stopped}")
         return out
 
-    def record_assessment(self, side: str, diameters_mm: Mapping) -> None:
-        """Journal the maximum safe screw diameter (mm) per screw length (mm) for a side."""
+    def record_assessment(self, side: str, diameters_mm: Mapping, kind: str = "achieved",
+                          details: Optional[Mapping] = None) -> None:
+        """Journal the maximum safe screw diameter (mm) per screw length (mm) for a side:
+        ``kind`` "achieved" (the drilled trajectory: the report's) or "predicted" (the
+        cannula's axis at Start drilling); ``details``: JSON-able facts (entry, direction,
+        verdict, narrowest depths)."""
         if side not in SIDES:
             raise ValueError(f"side must be one of {SIDES}")
+        if kind not in ASSESSMENT_KINDS:
+            raise ValueError(f"kind must be one of {ASSESSMENT_KINDS}")
         d = {str(int(float(k))): round(float(v), 4) for k, v in diameters_mm.items()}
-        self._write({"type": "assessment", "side": side, "max_safe_diameter_mm": d})
-        self.assessments[side] = d
+        self._write({"type": "assessment", "side": side, "kind": kind, "max_safe_diameter_mm": d,
+                     **({"details": dict(details)} if details else {})})
+        (self.assessments if kind == "achieved" else self.predicted_assessments)[side] = d
 
     def set_overlay(self, shot_id: str, overlay_uv) -> None:
         """Store the trajectory polyline (image pixels, detector frame) drawn on a shot."""

@@ -23,6 +23,7 @@ from engine.workflow import Workflow
 from engine.workflow_model import ShotTag, WorkflowError
 
 SCHEMA = "session/1"
+ASSESSMENT_KINDS = ("achieved", "predicted")     # the drilled trajectory; the cannula at Start drilling
 
 
 def read_header(folder: Path) -> dict:
@@ -55,7 +56,8 @@ def _check_workflow_settings(folder: Path, wf) -> None:
 
 
 class RecordedSession:
-    """A session's state as recorded: ``workflow``, ``assessments`` (side -> {"60": mm, ...}),
+    """A session's state as recorded: ``workflow``, ``assessments`` (side -> {"60": mm, ...}: the
+    achieved trajectory's), ``predicted_assessments`` (likewise, at Start drilling),
     ``shots_on_disk``, ``missing_on_disk``, ``problems``, ``last_t`` (last journaled time)."""
 
     def __init__(self, folder: Path, header: dict, *, readonly: bool, clock: Callable[[], float]):
@@ -63,6 +65,7 @@ class RecordedSession:
         self.id = str(header.get("session_id", folder.name))
         self.problems: list[str] = []
         self.assessments: dict[str, dict[str, float]] = {}
+        self.predicted_assessments: dict[str, dict[str, float]] = {}
         self.registrations: list[dict] = []      # registrations made while running, in order
         self.shots_on_disk: list[str] = []
         self.missing_on_disk: list[str] = []
@@ -113,7 +116,11 @@ class RecordedSession:
         elif kind == "action":
             self.workflow.do(rec["action"], rec.get("arg"))
         elif kind == "assessment":
-            self.assessments[rec["side"]] = {str(k): float(v) for k, v in rec["max_safe_diameter_mm"].items()}
+            which = rec.get("kind", "achieved")
+            if which not in ASSESSMENT_KINDS:
+                raise ValueError(f"unknown assessment kind {which!r}")
+            into = self.assessments if which == "achieved" else self.predicted_assessments
+            into[rec["side"]] = {str(k): float(v) for k, v in rec["max_safe_diameter_mm"].items()}
         elif kind == "registration":
             self.registrations.append({k: rec.get(k) for k in ("t", "utc", "method", "T_P_Pre", "details")})
         elif kind in ("overlay", "resumed", "closed"):

@@ -148,10 +148,12 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     ct = ct or load_configured_ct(cfg)
     vol = ct.volume
     folder = Path(session_folder) if session_folder else new_session_folder(cfg)
+    ct_hash = None                      # a resumed session's CT is hashed afresh (off this thread)
     if resume:
         session = Session.open(folder, cfg, clock=clock)
     else:
-        session = Session.create(folder, cfg, ct_sha256=vol.content_hash(), clock=clock,
+        ct_hash = vol.content_hash()
+        session = Session.create(folder, cfg, ct_sha256=ct_hash, clock=clock,
                                  patient=vol.meta.get("patient"), calibration_files=cfg.calibration_paths)
     projector = Projector(vol, backend=cfg.drr.backend, threads=cfg.threads.numba, mode=cfg.drr.mode,
                           step_mm=cfg.drr.step_mm, kvp=cfg.drr.kvp)
@@ -159,8 +161,8 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     tracking = open_source(None, cfg, clock=clock, ct_center_pre=vol.center_lps())
     sim = SimControl(tracking, ct.plans) if cfg.tracking.source == "sim" else None
     registration = initial_registration(cfg, session, clock)
-    engine = Engine.from_config(cfg, tracking, renderer=make_preview_renderer(projector, cfg, lock),
-                                clock=clock, registration=registration)
+    preview = make_preview_renderer(projector, cfg, lock)
+    engine = Engine.from_config(cfg, tracking, renderer=preview, clock=clock, registration=registration)
     shot_render = None
     if cfg.xray.source == "sim":
         base = make_drr_renderer(projector, cfg.xray.photons_per_pixel)
@@ -171,7 +173,8 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     xray = open_xray_source(cfg, clock=clock, sim_or=tracking if sim is not None else None, render=shot_render,
                             clock_offset=_shared_clock_offset(cfg, tracking))
     procedure = Procedure(cfg, session, xray, engine.states, registration=registration,
-                          midline=midline_x(ct), clock=clock)
+                          midline=midline_x(ct), clock=clock, ct=ct, ct_hash=ct_hash,
+                          target_renderer=lambda T: preview(T, True))
     if sim is not None:
         procedure.subscribe(sim.on_procedure_event)       # the simulated drill follows the workflow
     return Stack(cfg, ct, projector, tracking, engine, xray, session, procedure, registration, sim,

@@ -3,11 +3,13 @@ the cannula, and how long things take.
 
 Both converge on a goal the way people do: a first move with an error of a few degrees and
 millimetres, then corrections, each leaving a random fraction (``shrink``) of the error plus
-a little noise (``floor``). The goal is the truth (the C-arm joints that give the standard
-view, the planned entry and direction): in the OR the surgeon reads the error off the
-preview or the overlays and says "a bit more caudal"; here the correction is drawn around
-the true error, and whether the result is good enough is judged separately (criteria,
-alignment). Every draw comes from the ``rng`` given (seeded); every move lets its modelled
+a little noise (``floor``). With view guidance the assistant follows the console's published
+remaining move (``Assistant.follow``: the deltas computed from the *tracked* C-arm, so
+they carry the tracking chain's calibration); without it the goal is the truth (the C-arm
+joints that give the standard view): in the OR the surgeon reads the error off the preview
+and says "a bit more caudal", here the correction is drawn around the true error. The
+cannula's goal is the planned entry and direction. Whether the result is good enough is
+judged separately (criteria, alignment). Every draw comes from the ``rng`` given (seeded); every move lets its modelled
 duration pass through the operator (``elapse``), so phase times look like a procedure.
 
 Units: joints in ° (orbital, angular, wigwag) and mm (lift, inout); the cannula in CT (LPS)
@@ -63,11 +65,14 @@ class Imprecision:
 
 
 CARM_IMPRECISION = Imprecision()
+EXACT = Imprecision(first_deg=0.0, first_mm=0.0, first_wigwag_deg=0.0, floor_deg=0.0, floor_mm=0.0,
+                    floor_wigwag_deg=0.0, shrink=(0.0, 0.0))      # perfect hands (tests, bench)
 HAND_IMPRECISION = Imprecision(first_deg=6.0, first_mm=4.0, floor_deg=0.3, floor_mm=0.3, shrink=(0.3, 0.6))
 
 
 class Assistant:
-    """Moves the simulated C-arm (``op.sim_or``) toward target joints, imperfectly."""
+    """Moves the simulated C-arm (``op.sim_or``) toward target joints or by the guidance's
+    deltas, imperfectly."""
 
     def __init__(self, op, rng: np.random.Generator, durations: Durations = Durations(),
                  imprecision: Imprecision = CARM_IMPRECISION):
@@ -94,6 +99,19 @@ class Assistant:
             t = getattr(target, k)
             goal[k] = t + (cur[k] - t) * self.rng.uniform(*self.imp.shrink) + self.rng.normal(0.0, s[k])
         return self.move_to(replace(target, **goal))
+
+    def follow(self, delta: CArmJoints, first: bool) -> CArmJoints:
+        """Move by the guidance's remaining move ``delta`` (joints; wig-wag in degrees) as a
+        person reading it off the display does: a first move lands off by the first-move
+        error; a correction leaves a random fraction (``shrink``) of the delta undone, plus
+        a little noise (``floor``). With :data:`EXACT` it lands on the delta."""
+        s = self._sigmas(first)
+        cur, d = asdict(self.op.sim_or.carm_joints()), asdict(delta)
+        goal = {}
+        for k in JOINTS:
+            undone = 0.0 if first else self.rng.uniform(*self.imp.shrink)
+            goal[k] = cur[k] + d[k] * (1.0 - undone) + self.rng.normal(0.0, s[k])
+        return self.move_to(CArmJoints(**goal))
 
     def move_to(self, goal: CArmJoints) -> CArmJoints:
         """Drive the joints to ``goal`` (clamped to the limits) smoothly over a duration that

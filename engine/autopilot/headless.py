@@ -26,6 +26,7 @@ from engine.autopilot.operator import AutopilotError
 from engine.events import ErrorEvent, PreviewFrameEvent
 from engine.kinematics import Tool
 from engine.procedure import MessageEvent
+from engine.procedure_events import GuidanceEvent
 
 STEP_S = 0.5             # the longest clock step before the engine thread catches up
 WAIT_S = 30.0            # real seconds an action or a catch-up may take before giving up
@@ -64,6 +65,7 @@ class HeadlessOperator:
         self._roles = {"carm": cfg.markers.carm, "patient": cfg.markers.patient, "tool": cfg.markers.tool}
         self._lock = threading.Lock()
         self._frame: Optional[PreviewFrameEvent] = None
+        self._guidance: Optional[GuidanceEvent] = None
         self._errors: list[str] = []
         self._warnings: list[str] = []
         self._unsub = [stack.engine.subscribe(self._on_engine), stack.procedure.subscribe(self._on_procedure)]
@@ -81,7 +83,10 @@ class HeadlessOperator:
                 self._frame = ev
 
     def _on_procedure(self, ev) -> None:
-        if isinstance(ev, ErrorEvent):
+        if isinstance(ev, GuidanceEvent):
+            with self._lock:
+                self._guidance = ev
+        elif isinstance(ev, ErrorEvent):
             with self._lock:
                 self._errors.append(f"{ev.where}: {ev.message}")
         elif isinstance(ev, MessageEvent) and ev.level != "info":
@@ -135,6 +140,11 @@ class HeadlessOperator:
         with self._lock:
             ev = self._frame
         return ev if ev is not None and ev.still else None
+
+    def guidance(self) -> Optional[GuidanceEvent]:
+        """The GuidanceEvent the console shows now (the move left to the view), or None."""
+        with self._lock:
+            return self._guidance
 
     def shot(self, shot_id: str):
         return self.stack.procedure.shots.get(shot_id)

@@ -79,6 +79,11 @@ class Operator(Protocol):
         The engine renders a new still only when the pose drifted beyond its re-render
         tolerance, so after a tiny move the still on screen may be the previous rest's."""
 
+    def guidance(self):
+        """The GuidanceEvent on screen now (view guidance: the move left per C-arm joint,
+        reached or not), or None. Optional: a script run on an operator without it hunts
+        the views unguided."""
+
     def shot(self, shot_id: str):
         """The ShotEvent of a recorded shot (image, K, T_P_source, T_pre_source, ...), or None."""
 

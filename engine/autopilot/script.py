@@ -1,15 +1,20 @@
 """The simulated procedure: the surgeon's script, run on an :class:`~engine.autopilot.operator.Operator`.
 
 Per side, following ``state()`` (so a side whose AP and inlet were shared from the other
-starts at the teardrop): for each view the assistant moves the C-arm toward it (first move,
-then corrections) while the surgeon watches the still DRR preview (free: no radiation);
-when the preview looks right to the surgeon's eye — the view criterion with the
-surgeon's tolerance drawn from ``EYE_TOLERANCE`` — an X-ray is captured and accepted if it
-meets the objective criterion (``engine.autopilot.criteria``), else rejected and the
-hunt goes on. Then the cannula is placed and corrected until the overlays on the accepted
-shots agree with the plan (``engine.autopilot.alignment``), drilled (``start_drilling``,
-the drill advanced by ``screw_length_mm``, ``drilling_done``) and verified (a verification
-shot in ``verify_view``, hunted and judged the same way, then ``next`` to Done).
+starts at the teardrop): for each view the assistant moves the C-arm toward it. With view
+guidance (``guided``, the default, when the operator publishes it: ``op.guidance()``) the
+assistant follows the console's remaining move (``Assistant.follow``: first move, then
+corrections, imperfect as people are) until the console says the view is reached; the
+surgeon then checks the still DRR preview (free: no radiation) and shoots. Unguided, the
+assistant moves toward the true joints and the surgeon shoots when the preview looks right
+to the eye (the view criterion with a tolerance drawn from ``EYE_TOLERANCE``). An X-ray is
+accepted if it meets the objective criterion (``engine.autopilot.criteria``), else rejected
+and the hunt goes on. Then the cannula is placed and corrected until the overlays on the
+accepted shots agree with the plan (``engine.autopilot.alignment``), drilled
+(``start_drilling``, the drill advanced by ``screw_length_mm``, ``drilling_done``: the
+predicted and achieved safe diameters the procedure journaled are logged) and verified: a
+verification shot in ``verify_view`` — guided, by "Return to" that view's accepted pose
+(no hunting, no exposure to find it); unguided, hunted as before — then ``next`` to Done.
 
 Every workflow change goes through ``op.act`` (buttons); nothing here calls the session.
 ``log`` collects one dict per decision (looks, shots, alignment checks) for autopilot.json.
@@ -24,7 +29,7 @@ from typing import Optional
 import numpy as np
 
 from engine.autopilot.alignment import alignment, drilled_miss, wire_offset_px
-from engine.autopilot.assistant import Assistant, Durations, Hand
+from engine.autopilot.assistant import CARM_IMPRECISION, Assistant, Durations, Hand, Imprecision
 from engine.autopilot.criteria import view_quality
 from engine.autopilot.operator import AutopilotError
 from engine.ct.phantom import view_direction, view_target
@@ -44,11 +49,13 @@ class ProcedureScript:
     """Both sides of an S2AI procedure. ``plans``: side -> {entry, target, clearance_mm} (CT mm)."""
 
     def __init__(self, op, plans, rng: np.random.Generator, *, durations: Durations = Durations(),
-                 screw_length_mm: float = 80.0, verify_view: str = "teardrop"):
+                 screw_length_mm: float = 80.0, verify_view: str = "teardrop", guided: bool = True,
+                 carm_imprecision: Imprecision = CARM_IMPRECISION):
         self.op, self.plans, self.rng, self.d = op, plans, rng, durations
         self.screw_length_mm = float(screw_length_mm)
         self.verify_view = verify_view
-        self.assistant = Assistant(op, rng, durations)
+        self.guided = guided and callable(getattr(op, "guidance", None))
+        self.assistant = Assistant(op, rng, durations, carm_imprecision)
         self.hand = Hand(op, rng, durations)
         self.targets = {"ap": view_target("ap"), "inlet": view_target("inlet")}
         self.log: list[dict] = []
@@ -73,6 +80,8 @@ class ProcedureScript:
                 self.drill(side)
             elif st.step == "verify":
                 self.press("select_view", self.verify_view)
+                if self.guided:
+                    self.press("return_to", self.verify_view)    # back to the accepted pose
                 self.acquire(side, self.verify_view, verification=True)
                 self.press("next")
             elif st.step == "done":
@@ -122,7 +131,9 @@ class ProcedureScript:
             raise AutopilotError(f"{side} {view}: out of the C-arm's reach ({exc})") from None
 
     def acquire(self, side: str, view: str, verification: bool = False) -> str:
-        """Hunt ``view`` with the preview, shoot, judge; returns the accepted shot's id."""
+        """Find ``view`` (guided or by the preview), shoot, judge; returns the accepted shot's id."""
+        if self.guided:
+            return self.acquire_guided(side, view, verification)
         goal = self.target_joints(view, side)
         moves = shots = 0
         while True:
@@ -130,16 +141,48 @@ class ProcedureScript:
             eye = float(self.rng.uniform(*EYE_TOLERANCE))
             self._record("look", side, view, quality=q.to_dict(), eye=round(eye, 3))
             if q.score <= eye:
-                sid = self.shoot(side, view, verification)
+                sid, shots = self._shot(side, view, verification, shots)
                 if sid is not None:
                     return sid
-                shots += 1
-                if shots >= MAX_SHOTS_PER_VIEW:
-                    raise AutopilotError(f"{side} {view}: {shots} shots rejected")
             if moves >= MAX_MOVES_PER_VIEW:
                 raise AutopilotError(f"{side} {view}: not found in {moves} C-arm moves")
             (self.assistant.correct if moves else self.assistant.first_move)(goal)
             moves += 1
+
+    def acquire_guided(self, side: str, view: str, verification: bool) -> str:
+        """Follow the console's remaining move until the view is reached, check the preview,
+        shoot, judge. After a rejected shot the assistant corrects once more (the deltas
+        left are within tolerance, but the image said no)."""
+        mode = "return" if verification else "standard"
+        moves = shots = 0
+        moved = True                  # since the last shot
+        while True:
+            g = self.op.guidance()
+            if g is None or g.view != view or g.mode != mode or g.status != "ok":
+                why = "no guidance" if g is None else (g.reason or f"guidance is for {g.view} ({g.mode})")
+                raise AutopilotError(f"{side} {view}: {why}")
+            if g.reached and moved:
+                moved = False
+                q = self.look(side, view)
+                self._record("look", side, view, quality=q.to_dict(), guidance=guidance_dict(g))
+                sid, shots = self._shot(side, view, verification, shots)
+                if sid is not None:
+                    return sid
+            if moves >= MAX_MOVES_PER_VIEW:
+                raise AutopilotError(f"{side} {view}: not reached in {moves} C-arm moves")
+            self.assistant.follow(g.joints_delta, first=moves == 0)
+            moves, moved = moves + 1, True
+            self.op.elapse(self.d.draw(self.rng, "look"))            # reading the display again
+            self._record("move", side, view, move=moves, guidance=guidance_dict(self.op.guidance()))
+
+    def _shot(self, side: str, view: str, verification: bool, shots: int) -> tuple[Optional[str], int]:
+        """Shoot; (the accepted shot's id or None, the rejected shots so far)."""
+        sid = self.shoot(side, view, verification)
+        if sid is None:
+            shots += 1
+            if shots >= MAX_SHOTS_PER_VIEW:
+                raise AutopilotError(f"{side} {view}: {shots} shots rejected")
+        return sid, shots
 
     def answer(self, side: str, st):
         """Answer the console's question before an exposure, as the surgeon would: the side
@@ -216,4 +259,19 @@ class ProcedureScript:
         self.press("start_drilling")
         took = self.hand.drill(self.screw_length_mm)
         self._record("drilled", side, "drill", length_mm=self.screw_length_mm, seconds=round(took, 1))
-        self.press("drilling_done")
+        st = self.press("drilling_done")
+        sd = (st.safe_diameters or {}).get(side) or {}
+        self._record("safe_diameter", side, "drill", predicted_mm=_plain(sd.get("predicted")),
+                     achieved_mm=_plain(sd.get("achieved")))
+
+
+def _plain(d):
+    return None if d is None else {str(k): float(v) for k, v in d.items()}
+
+
+def guidance_dict(g) -> dict:
+    """A GuidanceEvent for autopilot.json: status, reached, the move left per joint."""
+    if g is None:
+        return {"status": "none"}
+    return {"status": g.status, "mode": g.mode, "reached": bool(g.reached),
+            "deltas": {d.joint: round(d.delta, 3) for d in g.deltas}, "units": {d.joint: d.unit for d in g.deltas}}
