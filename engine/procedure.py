@@ -9,9 +9,9 @@ the engine thread for the live overlays and side check of :mod:`engine.procedure
 the Qt bridge re-posts them). Every decision the console shows is made here: what is
 allowed, which shots are in view, the side check, the questions to answer before a
 capture (:class:`ConfirmRequest`: never a modal dialog), each shot's checks, the view
-guidance and "Return to" (``engine.guidance_live``), the live safe-diameter assessment in
+guidance and "Return to" (``engine.procedure_guidance``), the live safe-diameter assessment in
 the drill step and the predicted / achieved trajectories journaled at Start drilling /
-Drilling done (``engine.assessment.live``).
+Drilling done (``engine.procedure_assessment``).
 An exposure is never refused: a capture always ends as a recorded shot (or, when the disk
 fails, as an error that stops capture with nothing already written lost).
 """
@@ -27,13 +27,13 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from engine.assessment.live import LiveAssessment, tracked_axis
+from engine.procedure_assessment import LiveAssessment, tracked_axis
 from engine.config import Config
 from engine.drr.display import DisplaySettings, to_display
 from engine.events import ErrorEvent, ro
 from engine.geometry import RigidTransform
 from engine.guidance import view_centres
-from engine.guidance_live import GuidanceLive
+from engine.procedure_guidance import GuidanceLive
 from engine.presentation import present
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
                                      ShotEvent)
@@ -230,41 +230,19 @@ class Procedure:
         self._publish_state()
 
     def _carm_reference(self, joints) -> None:
-        from engine.tracking.carm_kinematics import CArmJoints
-
-        pose = self.states.pose_at_exposure(self.cfg.markers.carm, self.clock())
-        try:
-            j = CArmJoints(**{k: float(v) for k, v in dict(joints or {}).items()})
-        except (TypeError, ValueError) as exc:
-            self._publish(MessageEvent(self.clock(), "warn", f"C-arm reference not taken: {exc}"))
-            return
-        if pose.T is None or pose.stale or pose.moved:
-            self._publish(MessageEvent(self.clock(), "warn", "C-arm reference not taken: the C-arm marker must be "
-                                                             "tracked and still"))
-            return
-        self.guidance.set_reference(j, pose.T)
-        self._publish(MessageEvent(self.clock(), "info", "C-arm base frame set from the reference pose"))
+        level, text = self.guidance.take_reference(joints, self.states, self.clock())
+        self._publish(MessageEvent(self.clock(), level, text))
 
     def _journal_trajectory(self, kind: str, side: Optional[str]) -> None:
         """Assess the tracked cannula's axis now and journal it (``predicted`` at Start
         drilling, ``achieved`` at Drilling done: the report's safe diameter)."""
-        from engine.session import SessionWriteError
-
         if self.assessment is None or side is None:
             return
         tip, axis, why = tracked_axis(self.states, self.cfg.markers, self.registration.T_P_Pre, self.live.tool,
                                       self.clock())
-        ev = self.assessment.assess(side, kind, tip, axis, self.clock()) if tip is not None else None
-        if ev is None or ev.status != "ok":
-            self._publish(MessageEvent(self.clock(), "warn", f"the {kind} trajectory was not assessed: "
-                                                             f"{why or ev.reason}"))
-            return
-        details = {"entry_mm": ev.entry_pre.tolist(), "direction": ev.direction_pre.tolist(), "verdict": ev.verdict,
-                   "narrowest_at_mm": dict(ev.narrowest_depth_mm), "tip_mm": ev.tip_pre.tolist()}
-        try:
-            self.session.record_assessment(side, ev.diameters_mm, kind=kind, details=json_safe(details))
-        except SessionWriteError as exc:
-            self._publish(MessageEvent(self.clock(), "error", f"the {kind} trajectory not journaled: {exc}"))
+        problem = self.assessment.journal(self.session, side, kind, tip, axis, self.clock(), why)
+        if problem:
+            self._publish(MessageEvent(self.clock(), *problem))
 
     def _export(self, folder) -> None:
         from engine.report import build_report, write_exports

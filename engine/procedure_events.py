@@ -137,7 +137,7 @@ class RegistrationEvent:
 
 @dataclass(frozen=True, eq=False)
 class AssessmentEvent:
-    """The safe screw diameter of the cannula's trajectory (``engine.assessment.live``).
+    """The safe screw diameter of the cannula's trajectory (``engine.procedure_assessment``).
 
     ``kind``: "live" (the drill step, at the tracker's rate), "predicted" (journaled at
     Start drilling) or "achieved" (journaled at Drilling done). ``status``: "ok" (assessed),

@@ -6,7 +6,7 @@ shot: paper eqs. 5–7, patient-anchored, ``engine.augmentation``) and publishes
 :class:`OverlayEvent`; on every tool pose it judges which side of the patient's midline
 the cannula tip is on and publishes a :class:`SideCheckEvent` when the verdict changes.
 In the drill step the overlays carry the live assessment's verdict and colour
-(``verdict_source``, ``engine.assessment.live``).
+(``verdict_source``, ``engine.procedure_assessment``).
 The procedure thread tells it which shots are in view (:meth:`set_view`). Publishing goes
 to the procedure's subscribers (the Qt bridge posts, so any thread is fine).
 """

@@ -72,6 +72,16 @@ def test_one_side_runs_to_done_and_reports_what_is_on_disk(tmp_path, fast_config
     shots = [d for d in decisions if d["event"] == "shot"]
     assert len(shots) == on_disk and sum(d["accepted"] for d in shots) == 4
     assert any(d["event"] == "alignment" and d["ok"] for d in decisions)
+    # guided (the default): at most 4 X-rays for the side, every shot taken at a reached view
+    assert left["total_xrays"] <= 4, left["views"]
+    looks = [d for d in decisions if d["event"] == "look"]
+    assert looks and all(d["guidance"]["reached"] for d in looks)
+    assert any(d["event"] == "move" and d["guidance"]["status"] == "ok" for d in decisions)
+    # the safe diameters: predicted at Start drilling, achieved at Drilling done, in both files
+    sd = [d for d in decisions if d["event"] == "safe_diameter"]
+    assert len(sd) == 1 and sd[0]["achieved_mm"] == left["max_safe_diameter_mm"]
+    assert sd[0]["predicted_mm"] == left["predicted_safe_diameter_mm"]
+    assert set(left["max_safe_diameter_mm"]) == {"60", "90"} and all(v > 0 for v in left["max_safe_diameter_mm"].values())
     assert not (out / "screenshots").exists()
     rep = run("report", out / "session", "--json")                  # the CLI reads it the same
     assert rep.returncode == 0 and json.loads(rep.stdout)["sides"]["left"]["views"] == left["views"]
@@ -123,6 +133,8 @@ def test_the_right_side_alone_runs_to_done_and_its_verification_shows_the_wire(t
     report = json.loads((out / "report.json").read_text())
     assert set(report["sides"]) == {"right"}
     assert all(report["sides"]["right"]["views"][v]["accepted"] >= 1 for v in ("ap", "inlet", "teardrop"))
+    assert report["sides"]["right"]["total_xrays"] <= 4, report["sides"]["right"]["views"]
+    assert report["sides"]["right"]["max_safe_diameter_mm"]
     decisions = json.loads((out / "autopilot.json").read_text())["decisions"]
     verif = [d for d in decisions if d["event"] == "shot" and d["purpose"] == "verification" and d["accepted"]]
     assert verif, decisions[-5:]
@@ -130,3 +142,26 @@ def test_the_right_side_alone_runs_to_done_and_its_verification_shows_the_wire(t
     # calibration error (2.2 px at 384 px) plus a pixel
     for d in verif:
         assert d["wire"]["seen"] and d["wire"]["offset_px"] <= 1.7 / (298.0 / 384) + 1.0, d["wire"]
+
+
+def test_guidance_followed_by_perfect_hands_reaches_every_view_in_one_exposure(tmp_path, fast_config, monkeypatch):
+    """The assistant with no imprecision follows the published deltas once per view and the
+    shot taken there is accepted: one exposure per view, none rejected; the verification shot
+    returns to the accepted teardrop pose (already there: no move, no hunting exposure)."""
+    import engine.autopilot.script as script
+    from engine.autopilot.assistant import EXACT
+    from engine.autopilot.runner import run_headless
+    from engine.config import load_config
+
+    class Exact(script.ProcedureScript):
+        def __init__(self, *a, **k):
+            super().__init__(*a, carm_imprecision=EXACT, **k)
+    monkeypatch.setattr(script, "ProcedureScript", Exact)
+    res = run_headless(load_config(fast_config), tmp_path / "exact", ("left",), 0)
+    assert res.error is None, res.error
+    left = res.report["sides"]["left"]
+    assert {v: c["xrays"] for v, c in left["views"].items()} == {"ap": 1, "inlet": 1, "teardrop": 2}
+    assert sum(c["rejected"] for c in left["views"].values()) == 0 and left["total_xrays"] == 4
+    moves = [d for d in res.summary["decisions"] if d["event"] == "move"]
+    assert sorted(d["view"] for d in moves) == ["ap", "inlet", "teardrop"], moves   # one move per view
+    assert all(d["guidance"]["reached"] for d in moves)

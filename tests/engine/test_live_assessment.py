@@ -1,4 +1,4 @@
-"""The live predicted outcome (engine/assessment/live.py): the verdict's thresholds on an
+"""The live predicted outcome (engine/procedure_assessment.py): the verdict's thresholds on an
 analytic bone tube, the worker (latest wins, never blocking the engine thread, one event per
 lost-tracking streak, off outside the drill step), the overlay's colour, and the predicted /
 achieved diameters journaled and reported."""
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from engine.assessment import Assessor, MaskParams, build_distance_map
-from engine.assessment.live import LiveAssessment, verdict
+from engine.procedure_assessment import LiveAssessment, verdict
 from engine.config import AssessmentConfig
 from engine.events import ToolPoseEvent
 from engine.ct.volume import Volume

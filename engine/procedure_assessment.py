@@ -1,4 +1,4 @@
-"""The cannula's predicted outcome, live: its axis assessed on a worker thread of its own, latest wins.
+"""The procedure's safe-diameter assessment: the cannula's axis assessed live on a worker of its own, latest wins.
 
 :class:`LiveAssessment` builds the session CT's :class:`~engine.assessment.Assessor` once, on
 its worker thread ("assessment": the cached distance map is loaded, or built and cached,
@@ -24,10 +24,11 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from engine.assessment.assessor import Assessor, TrajectoryAssessment
+from engine.assessment import AssessmentError, Assessor, TrajectoryAssessment
 from engine.events import ToolPoseEvent, ro
 from engine.kinematics import tool_in_ct
 from engine.procedure_events import VERDICT_COLOURS, AssessmentEvent
+from engine.session_store import SessionWriteError
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +149,22 @@ class LiveAssessment:
         self._publish(ev)
         return ev
 
+    def journal(self, session, side: str, kind: str, tip_pre, axis_pre, t: float, why: str = ""):
+        """Assess (:meth:`assess`) and journal it in ``session`` (``record_assessment``);
+        returns None, or (level, message) for the operator when it could not be done
+        (``why``: the reason the tip is None)."""
+        ev = self.assess(side, kind, tip_pre, axis_pre, t) if tip_pre is not None else None
+        if ev is None or ev.status != "ok":
+            return "warn", f"the {kind} trajectory was not assessed: {why or ev.reason}"
+        details = {"entry_mm": ev.entry_pre.tolist(), "direction": ev.direction_pre.tolist(),
+                   "tip_mm": ev.tip_pre.tolist(), "verdict": ev.verdict,
+                   "narrowest_at_mm": {k: float(v) for k, v in ev.narrowest_depth_mm.items()}}
+        try:
+            session.record_assessment(side, ev.diameters_mm, kind=kind, details=details)
+        except SessionWriteError as exc:
+            return "error", f"the {kind} trajectory was not journaled: {exc}"
+        return None
+
     # -- the engine thread ----------------------------------------------------------------
     def on_event(self, ev) -> None:
         """Keep the newest tool pose for the worker (never waits)."""
@@ -163,8 +180,6 @@ class LiveAssessment:
 
     # -- the worker -----------------------------------------------------------------------
     def _build(self) -> None:
-        from engine.assessment.mask import AssessmentError
-
         try:
             cache = self.cfg.resolve(self.a.cache_folder)
             self._assessor = Assessor.for_volume(self._volume, self.a, cache, self.cfg.threads.numba,

@@ -138,6 +138,8 @@ class GuidanceLive:
                 plan = self.plans.get(side)
                 if step == "teardrop" and plan is None:
                     why = f"no plan for the {side} side: the teardrop view runs along it"
+                elif step != "teardrop" and step not in self.centres:
+                    why = "no CT: the standard views are found in it"
                 else:
                     target = standard_target(step, plan, self.centres, self.cfg.guidance)
             key = (side, target.view, target.mode, target.shot_id) if target else None
@@ -162,6 +164,20 @@ class GuidanceLive:
             self._target_j = self._target_for = None
             self._streak = None
         self._reading()
+
+    def take_reference(self, joints, states, t: float) -> tuple[str, str]:
+        """``carm_reference``: the C-arm's base from its median tracked pose over the last
+        200 ms (``states``: the engine's watchdog) and its ``joints`` now ({"orbital": deg,
+        ...} as its display reads). Returns (level, message) for the operator."""
+        try:
+            j = CArmJoints(**{k: float(v) for k, v in dict(joints or {}).items()})
+        except (TypeError, ValueError) as exc:
+            return "warn", f"C-arm reference not taken: {exc}"
+        pose = states.pose_at_exposure(self.cfg.markers.carm, t)
+        if pose.T is None or pose.stale or pose.moved:
+            return "warn", "C-arm reference not taken: the C-arm marker must be tracked and still"
+        self.set_reference(j, pose.T)
+        return "info", "C-arm base frame set from the reference pose"
 
     # -- the engine thread ------------------------------------------------------------------
     def on_event(self, ev) -> None:

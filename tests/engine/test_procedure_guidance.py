@@ -1,0 +1,170 @@
+"""Guidance and the live assessment in the running engine and procedure (no Qt): the
+GuidanceEvent while hunting (zero at the target pose, the target view's DRR), "Return to"
+a stored view (the stored X-ray handed over, the same deltas, no exposure), refusals, the
+live AssessmentEvent in the drill step against the assessor on the true cannula pose, and
+the predicted / achieved diameters journaled into the session and its report.
+(2 mm phantom, noise-free tracker and calibration so the expected values are exact.)"""
+
+import dataclasses
+import threading
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.autopilot.headless import HeadlessOperator, ManualClock
+from engine.config import load_config
+from engine.ct.source import load_configured_ct
+from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent,
+                                     StoredViewEvent, TargetViewEvent)
+from engine.stack import build_stack
+from engine.tracking.carm_kinematics import JOINTS
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def quiet_stack(tmp_path):
+    cfg = load_config(ROOT / "config" / "default.yaml")
+    cfg = dataclasses.replace(
+        cfg, ct=dataclasses.replace(cfg.ct, phantom_voxel_mm=2.0),
+        session=dataclasses.replace(cfg.session, folder=str(tmp_path / "sessions"), min_free_gb=0.0),
+        xray=dataclasses.replace(cfg.xray, image_px=384, calibration_error_mm=0.0),
+        tracking=dataclasses.replace(cfg.tracking, sim=dataclasses.replace(cfg.tracking.sim, noise_mm=0.0,
+                                                                             noise_deg=0.0)),
+        drr=dataclasses.replace(cfg.drr, preview_px=128))
+    ct = load_configured_ct(cfg)
+    clock = ManualClock()
+    stack = build_stack(cfg, tmp_path / "session", clock=clock, ct=ct)
+    events, cv = [], threading.Condition()
+
+    def keep(ev):
+        with cv:
+            events.append(ev)
+            cv.notify_all()
+    stack.procedure.subscribe(keep)
+    stack.start()
+    op = HeadlessOperator(stack, clock)
+    op.sim_or.set_carm(orbital=10.0, angular=-8.0, lift=120.0, inout=20.0)    # off every view
+    op.elapse(0.5)
+
+    def wait_for(pred, timeout=10.0):
+        """The events so far that match, once one does (real seconds: the workers' own time)."""
+        deadline = time.monotonic() + timeout
+        with cv:
+            while not any(pred(e) for e in events):
+                left = deadline - time.monotonic()
+                assert left > 0, "no such event"
+                cv.wait(left)
+            return [e for e in events if pred(e)]
+    try:
+        yield stack, op, wait_for, ct
+    finally:
+        op.close()
+        stack.stop()
+
+
+def go_to(op, g):
+    """Put the simulated C-arm on a guidance reading's target joints; let the tracker see it."""
+    op.sim_or.set_carm(**asdict(g.joints_target))
+    op.elapse(0.3)
+    return op.guidance()
+
+
+def shoot_and_accept(op):
+    st = op.act("capture")
+    assert st.pending
+    return op.act("accept")
+
+
+def test_guidance_while_hunting_and_return_to_a_stored_view(quiet_stack):
+    stack, op, wait_for, _ = quiet_stack
+    op.act("select_side", "left")
+    g = op.guidance()
+    assert (g.view, g.mode, g.status, g.reached) == ("ap", "standard", "ok", False)
+    assert {d.joint: d.unit for d in g.deltas} == {"orbital": "deg", "angular": "deg", "lift": "mm",
+                                                   "wigwag": "mm", "inout": "mm"}
+    at = go_to(op, g)
+    assert at.reached and max(abs(d.delta) for d in at.deltas) < 1e-6, [d.delta for d in at.deltas]
+    drr = wait_for(lambda e: isinstance(e, TargetViewEvent) and e.view == "ap")[-1]
+    assert drr.image is not None and drr.image.shape == (128, 128) and drr.labels is not None
+    assert np.allclose(drr.T_pre_source, at.T_pre_source_target)
+    ap_joints = asdict(op.sim_or.carm_joints())
+    shoot_and_accept(op)
+    g = op.guidance()
+    assert g.view == "inlet" and g.mode == "standard" and not g.reached
+    inlet = go_to(op, g)
+    assert inlet.reached
+    n_shots = len(stack.session.workflow.shots)
+
+    st = op.act("return_to", "ap")                       # review the AP: back to its stored pose
+    assert st.returning_to == "ap" and st.allowed["return_to"] == (True, "")
+    stored = wait_for(lambda e: isinstance(e, StoredViewEvent) and e.view == "ap")[-1]
+    assert stored.shot is not None and stored.shot_id == st.accepted["left"]["ap"]
+    r = op.guidance()
+    assert (r.view, r.mode, r.shot_id, r.reached) == ("ap", "return", stored.shot_id, False)
+    for k in JOINTS:                                     # the way back: AP's joints minus the inlet's
+        want = ap_joints[k] - getattr(inlet.joints_now, k)
+        assert abs(getattr(r.joints_delta, k) - want) < 1e-6, k
+    back = go_to(op, r)
+    assert back.reached and back.mode == "return"
+    assert len(stack.session.workflow.shots) == n_shots   # reaching a view again took no exposure
+
+    st = op.act("return_to", None)                       # the return ends: the step's own view again
+    assert st.returning_to is None and op.guidance().view == "inlet" and op.guidance().mode == "standard"
+    assert wait_for(lambda e: isinstance(e, StoredViewEvent) and e.shot is None)
+    assert st.allowed["return_to:teardrop"][0] is False and "no accepted Teardrop" in st.allowed["return_to:teardrop"][1]
+    stack.procedure.do("return_to", "teardrop")
+    assert stack.procedure.wait_until_idle(10)
+    assert wait_for(lambda e: isinstance(e, MessageEvent) and "no accepted Teardrop" in e.text)
+
+
+def test_live_assessment_in_the_drill_step_and_the_achieved_diameter_in_the_report(quiet_stack):
+    from engine.assessment import Assessor
+    from engine.report import build_report
+
+    stack, op, wait_for, ct = quiet_stack
+    plan = ct.plans["left"]
+    op.act("select_side", "left")
+    for view in ("ap", "inlet", "teardrop"):
+        assert op.guidance().view == view
+        go_to(op, op.guidance())
+        shoot_and_accept(op)
+    assert op.state().step == "drill" and op.guidance().mode == "off"
+    entry, target = np.asarray(plan["entry"], float), np.asarray(plan["target"], float)
+    n = (target - entry) / np.linalg.norm(target - entry)
+    op.sim_or.set_tool_pose(entry - 10.0 * n, n)          # 10 mm above the entry, along the plan
+    op.elapse(0.3)
+    t_placed = op.now()
+    live = wait_for(lambda e: isinstance(e, AssessmentEvent) and e.kind == "live" and e.status == "ok"
+                    and e.t_pose >= t_placed)[-1]
+    a = Assessor.for_volume(ct.volume, stack.cfg.assessment, stack.cfg.resolve(stack.cfg.assessment.cache_folder))
+    tip, axis = op.sim_or.true_tool_in_ct()
+    truth = a.assess_from_tip(tip, axis)                  # the same map on the true cannula pose
+    assert np.linalg.norm(live.entry_pre - np.asarray(truth.entry)) < 1e-3
+    for k, d in truth.by_length().items():
+        assert abs(live.diameters_mm[k] - d) < 0.02, (k, live.diameters_mm, truth.by_length())
+    assert live.verdict in ("ok", "tight") and live.colour in ("green", "amber")
+    assert np.linalg.norm(live.entry_pre - entry) < 3.0   # the plan's entry is on the dorsal surface
+    op.elapse(0.2)
+    ov = wait_for(lambda e: isinstance(e, OverlayEvent) and e.verdict is not None)[-1]
+    assert ov.colour in ("green", "amber")
+
+    op.act("start_drilling")
+    for depth in np.linspace(0.0, 70.0, 8):               # the drill advances along its axis
+        op.sim_or.set_tool_pose(entry + depth * n, n)
+        op.elapse(0.5)
+    st = op.act("drilling_done")
+    sd = st.safe_diameters["left"]
+    assert sd["predicted"] == {k: pytest.approx(v, abs=0.02) for k, v in truth.by_length().items()}
+    tip, axis = op.sim_or.true_tool_in_ct()
+    achieved = a.assess_from_tip(tip, axis).by_length()   # the drilled channel's own entry, behind the tip
+    assert sd["achieved"] == {k: pytest.approx(v, abs=0.02) for k, v in achieved.items()}
+    assert op.state().step == "verify"
+    wait_for(lambda e: isinstance(e, AssessmentEvent) and e.status == "off")   # no live numbers after drilling
+    report = build_report(stack.session)
+    assert report["sides"]["left"]["max_safe_diameter_mm"] == sd["achieved"]
+    assert report["sides"]["left"]["predicted_safe_diameter_mm"] == sd["predicted"]
+    assert all(v > 0 for v in sd["achieved"].values())
