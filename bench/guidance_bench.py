@@ -1,8 +1,10 @@
 """View guidance in the headless autopilot: X-rays per side and C-arm moves per view, with the
-assistant's default imprecision and with perfect hands, over several seeds; the predicted and
+assistant's default imprecision and with perfect hands (and, for comparison, the script
+without guidance), over several seeds; the predicted and
 achieved safe diameters per side.
 
-    .venv/bin/python bench/guidance_bench.py [--seeds 0-9] [--voxel 2] [--sides left,right] [--json OUT]
+    .venv/bin/python bench/guidance_bench.py [--seeds 0-9] [--voxel 2] [--sides left,right]
+        [--variants exact,default,unguided] [--json OUT]
 
 Each run is ``main.py autopilot --headless`` in this process (the 2 mm phantom and 384 px
 shots by default: CI speed), with ``ProcedureScript`` swapped for one whose assistant has
@@ -26,16 +28,16 @@ sys.path.insert(0, str(ROOT))
 
 
 @contextmanager
-def script_with(imprecision):
-    """``run_headless`` with the assistant's imprecision set (the runner imports the script
-    class at call time)."""
+def script_with(imprecision, guided: bool = True):
+    """``run_headless`` with the assistant's imprecision set, guided or not (the runner
+    imports the script class at call time)."""
     import engine.autopilot.script as script
 
     original = script.ProcedureScript
 
     class Script(original):
         def __init__(self, *a, **k):
-            super().__init__(*a, carm_imprecision=imprecision, **k)
+            super().__init__(*a, carm_imprecision=imprecision, guided=guided, **k)
     script.ProcedureScript = Script
     try:
         yield
@@ -43,10 +45,10 @@ def script_with(imprecision):
         script.ProcedureScript = original
 
 
-def run_one(cfg, seed: int, sides, imprecision) -> dict:
+def run_one(cfg, seed: int, sides, imprecision, guided: bool = True) -> dict:
     from engine.autopilot.runner import run_headless
 
-    with tempfile.TemporaryDirectory() as tmp, script_with(imprecision):
+    with tempfile.TemporaryDirectory() as tmp, script_with(imprecision, guided):
         t0 = time.perf_counter()
         res = run_headless(cfg, Path(tmp) / "out", sides, seed)
         wall = time.perf_counter() - t0
@@ -55,6 +57,8 @@ def run_one(cfg, seed: int, sides, imprecision) -> dict:
         rep = res.report["sides"].get(side, {})
         dec = [d for d in res.summary["decisions"] if d["side"] == side]
         moves = {v: sum(1 for d in dec if d["event"] == "move" and d["view"] == v) for v in ("ap", "inlet", "teardrop")}
+        if not guided:        # unguided moves are not logged: each look but the shot's is followed by one
+            moves = {v: sum(1 for d in dec if d["event"] == "look" and d["view"] == v) for v in moves}
         sd = next((d for d in dec if d["event"] == "safe_diameter"), {})
         out["sides"][side] = {"xrays": rep.get("total_xrays"),
                               "views": {v: c["xrays"] for v, c in rep.get("views", {}).items()},
@@ -80,6 +84,8 @@ def main() -> int:
     ap.add_argument("--voxel", type=float, default=2.0)
     ap.add_argument("--sides", default="left,right")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--variants", default="exact,default",
+                    help="exact (guided, perfect hands), default (guided), unguided (the pre-guidance script)")
     args = ap.parse_args()
     cfg = load_config(ROOT / "config" / "default.yaml")
     cfg = dataclasses.replace(cfg, ct=dataclasses.replace(cfg.ct, phantom_voxel_mm=args.voxel),
@@ -87,10 +93,12 @@ def main() -> int:
                               session=dataclasses.replace(cfg.session, min_free_gb=0.0))
     sides = tuple(args.sides.split(","))
     results = {}
-    for name, imp in (("exact", EXACT), ("default", CARM_IMPRECISION)):
+    variants = {"exact": (EXACT, True), "default": (CARM_IMPRECISION, True), "unguided": (CARM_IMPRECISION, False)}
+    for name in args.variants.split(","):
+        imp, guided = variants[name]
         runs = []
         for seed in parse_seeds(args.seeds):
-            r = run_one(cfg, seed, sides, imp)
+            r = run_one(cfg, seed, sides, imp, guided)
             runs.append(r)
             print(name, json.dumps(r), flush=True)
         results[name] = runs

@@ -91,7 +91,10 @@ def test_sigkill_at_random_moments_leaves_a_readable_session(tmp_path, fast_conf
     """3 trials; bench/autopilot_kill.py runs 20."""
     bench = _kill_bench()
     rng = random.Random(5)
-    results = [bench.kill_trial(tmp_path / f"k{i}", rng, fast_config, 0.0, 8.0) for i in range(3)]
+    # kills 0-12 s after the session exists (delays 3.1, 9.5, 10.1 s with this seed): the guided
+    # hunt takes ~3 C-arm moves to within tolerance before its first shot (~6.5 s here), so
+    # some kills fall before any shot and some after
+    results = [bench.kill_trial(tmp_path / f"k{i}", rng, fast_config, 0.0, 12.0) for i in range(3)]
     assert any(r["killed"] for r in results)
     assert any(r["shots"] > 0 for r in results), results
 
