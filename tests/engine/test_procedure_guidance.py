@@ -119,6 +119,14 @@ def test_guidance_while_hunting_and_return_to_a_stored_view(quiet_stack):
     stack.procedure.do("return_to", "teardrop")
     assert stack.procedure.wait_until_idle(10)
     assert wait_for(lambda e: isinstance(e, MessageEvent) and "no accepted Teardrop" in e.text)
+    # a reference pose: the simulated C-arm's own joints give back the base it has (the room)
+    stack.procedure.do("carm_reference", {"tilt": 3.0})
+    assert stack.procedure.wait_until_idle(10)
+    assert wait_for(lambda e: isinstance(e, MessageEvent) and "reference not taken" in e.text)
+    stack.procedure.do("carm_reference", asdict(op.sim_or.carm_joints()))
+    assert stack.procedure.wait_until_idle(10)
+    assert wait_for(lambda e: isinstance(e, MessageEvent) and "base frame set" in e.text)
+    assert np.allclose(stack.procedure.guidance.guide.T_S_Base.matrix, np.eye(4), atol=1e-6)
 
 
 def test_live_assessment_in_the_drill_step_and_the_achieved_diameter_in_the_report(quiet_stack):
@@ -168,3 +176,44 @@ def test_live_assessment_in_the_drill_step_and_the_achieved_diameter_in_the_repo
     assert report["sides"]["left"]["max_safe_diameter_mm"] == sd["achieved"]
     assert report["sides"]["left"]["predicted_safe_diameter_mm"] == sd["predicted"]
     assert all(v > 0 for v in sd["achieved"].values())
+
+
+def test_a_real_carm_has_no_guidance_until_its_base_is_known_then_a_reference_pose_gives_it():
+    """Not the simulated OR and no ``guidance.T_S_Base``: "no_base"; a reference pose at
+    known joints (as its display reads them) sets the base, and the deltas follow."""
+    from engine.events import MarkerView, TrackingEvent
+    from engine.geometry import RigidTransform, rotation_about
+    from engine.procedure_guidance import GuidanceLive
+    from engine.registration_state import CurrentRegistration
+    from engine.tracking.carm_kinematics import CArmJoints, CArmKinematics
+
+    cfg = load_config(ROOT / "config" / "default.yaml")
+    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, source="igtl://127.0.0.1:18944"))
+    T_S_Base = RigidTransform.from_rt(rotation_about([0, 0, 1], 30.0), [500.0, -2000.0, 0.0])   # where it stands
+    T_S_Pre = T_S_Base @ RigidTransform.from_rt(np.column_stack([[0, 1, 0], [0, 0, 1], [1, 0, 0]]), [0, 0, 1000])
+    reg = CurrentRegistration(cfg.registration.T_P_Pre, "config")
+    T_S_P = T_S_Pre @ reg.T_P_Pre.inverse()
+    kin = CArmKinematics(source_to_isocenter_mm=cfg.carm.source_to_isocenter_mm)
+
+    def marker_at(j):
+        return (T_S_Base @ kin.source_pose(j) @ cfg.carm.T_C_Source.inverse()).matrix
+
+    out = []
+    g = GuidanceLive(cfg, out.append, reg, None, {"ap": np.zeros(3), "inlet": np.zeros(3)}, clock=lambda: 1.0)
+    g.update("left", "ap", {}, {})
+    assert out[-1].status == "no_base" and "T_S_Base" in out[-1].reason
+    here = CArmJoints(orbital=5.0, angular=-3.0, lift=180.0, wigwag=1.0, inout=80.0)
+
+    def track(j):
+        g.on_event(TrackingEvent(1.0, {"carm": MarkerView("carm", "C", "ok", marker_at(j), 0.0, ""),
+                                       "patient": MarkerView("patient", "P", "ok", T_S_P.matrix, 0.0, "")}, 2))
+    track(here)
+    assert out[-1].status == "no_base"
+    g.set_reference(here, RigidTransform(marker_at(here)))
+    assert np.allclose(g.guide.T_S_Base.matrix, T_S_Base.matrix, atol=1e-9)
+    track(here)
+    r = out[-1]
+    assert r.status == "ok" and abs(r.joints_now.orbital - 5.0) < 1e-9
+    assert abs(r.joints_target.orbital) < 1e-9 and abs(r.joints_target.angular) < 1e-9   # AP: the beam up
+    track(r.joints_target)
+    assert out[-1].reached and max(abs(d.delta) for d in out[-1].deltas) < 1e-6
