@@ -68,7 +68,7 @@ class ConsoleOperator(HeadlessOperator):
                 raise AutopilotError(f"the console did not handle {action!r} within {self.wait_s:g} s")
             st = self.stack.procedure.state()
         deadline = time.monotonic() + self.wait_s
-        while ctl.state is not st and time.monotonic() < deadline:   # the GUI shows the new state
+        while (ctl.state is None or ctl.state.t < st.t) and time.monotonic() < deadline:   # the GUI shows it (or newer)
             self._pump()
         self._pump(60)
         self.screenshot(action, arg)

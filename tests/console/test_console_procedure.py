@@ -75,7 +75,7 @@ class Console:
         """Wait until the procedure handled everything and the GUI received its state."""
         assert self.stack.procedure.wait_until_idle(60)
         st = self.stack.procedure.state()
-        self.qtbot.waitUntil(lambda: self.ctl.state is st, timeout=5000)
+        self.qtbot.waitUntil(lambda: self.ctl.state is not None and self.ctl.state.t >= st.t, timeout=5000)
 
     def answer(self, answer):
         """Click one of the confirm bar's answers (the question must be showing)."""

@@ -25,7 +25,7 @@ def test_console_autopilot_both_sides(tmp_path, demo_config):
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
-    assert report["schema"] == "report/1" and report["shots_on_disk"] == report["shots_counted"] >= 7
+    assert report["schema"] == "report/1" and report["shots_on_disk"] == report["shots_counted"] >= 6   # AP, inlet shared
     for side in ("left", "right"):
         views = report["sides"][side]["views"]
         assert all(views[v]["accepted"] >= 1 for v in ("ap", "inlet", "teardrop")), (side, views)
