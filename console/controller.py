@@ -20,8 +20,8 @@ from PySide6.QtCore import QObject, QTimer, Signal
 from console.bridge import EngineBridge
 from console.main_window import SHOT_VIEWS, MainWindow
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
-from engine.procedure_events import (MessageEvent, OverlayEvent, ProcedureState, RegistrationEvent,
-                                     ShotEvent, SideCheckEvent)
+from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent, ProcedureState,
+                                     RegistrationEvent, ShotEvent, SideCheckEvent, StoredViewEvent, TargetViewEvent)
 from engine.workflow_model import VIEW_NAMES
 
 CANNULA_REDRAW_MM, CANNULA_REDRAW_DEG = 1.0, 0.5   # 3D cannula redrawn beyond tracker noise (paint budget)
@@ -92,13 +92,15 @@ class ConsoleController(QObject):
         win.view3d.set_max_rate(self.cfg.ui.view3d_max_hz, self.cfg.ui.view3d_multisamples)
         self.block_meter = GuiBlockMeter(self)
         b = self.bridge = EngineBridge(coalesce=(TrackingEvent, ToolPoseEvent, PreviewFrameEvent, ProcedureState,
-                                                 OverlayEvent))
+                                                 OverlayEvent, GuidanceEvent, AssessmentEvent))
         b.error_handler = lambda msg: self.win.show_banner(f"Console error: {msg}")
         for kind, slot in ((TrackingEvent, self.on_tracking), (ToolPoseEvent, self.on_tool),
                            (PreviewFrameEvent, self.on_preview), (PreviewStatusEvent, self.on_preview_status),
                            (ProcedureState, self.on_state), (ShotEvent, self.on_shot),
                            (OverlayEvent, self.on_overlays), (SideCheckEvent, self.on_side_check),
                            (RegistrationEvent, self.on_registration), (MessageEvent, self.on_message),
+                           (GuidanceEvent, self.on_guidance), (AssessmentEvent, self.on_assessment),
+                           (TargetViewEvent, self.on_target_view), (StoredViewEvent, self.on_stored_view),
                            (ErrorEvent, self.on_error)):
             b.on(kind, slot)
         self._unsub = [stack.engine.subscribe(b.post), stack.procedure.subscribe(b.post)]
@@ -107,6 +109,11 @@ class ConsoleController(QObject):
         self._link(win.workflow_bar.side_selected, lambda s: self.stack.procedure.do("select_side", s))
         self._link(win.confirm_bar.answered,
                    lambda rid, answer: self.stack.procedure.do("confirm", {"id": rid, "answer": answer}))
+        for key, button in win.return_buttons.items():
+            self._link(button.clicked, lambda _=False, k=key: self.stack.procedure.do("return_to", None if k == "end" else k))
+        self.target_view: TargetViewEvent | None = None
+        self.stored_view: StoredViewEvent | None = None
+        self.verdict_colour: str | None = None
         win.backend_label.setText(f"backend {stack.projector.backend}" if stack.projector else "backend —")
         if win.demo_controls is not None and stack.sim is not None:
             dc = win.demo_controls
@@ -156,6 +163,17 @@ class ConsoleController(QObject):
         self.win.workflow_bar.update_state(dict(st.allowed), st.side, st.step, dict(st.step_counts))
         self.win.confirm_bar.ask(st.confirm)
         self.win.summary.setText(summary_html(st.summaries))
+        for key, button in self.win.return_buttons.items():
+            ok, why = st.allowed.get("return_to" if key == "end" else f"return_to:{key}", (False, "not available"))
+            button.setEnabled(bool(ok))
+            button.setToolTip(button.toolTip().split("\n")[0] + ("" if ok else f"\n{why}"))
+        safe = (st.safe_diameters or {}).get(st.side) if st.side else None
+        safe = {k: v for k, v in dict(safe).items() if v} if safe else None
+        self.win.assessment.show_achieved(safe)
+        if st.focus != "views":
+            self.win.assessment.hide()
+        elif safe:
+            self.win.assessment.show()
         view = st.step if st.step in VIEW_NAMES else None
         where = f"{VIEW_NAMES.get(view, '—').upper()} · {st.side.upper()}" if st.side else "select a side"
         self.win.drr_panel.set_state("live", f"LIVE DRR · {where}")
@@ -173,7 +191,7 @@ class ConsoleController(QObject):
             p.set_banner(f"{st.side.upper()} side complete — select the other side, or "
                          "export the report (File menu)", "warn")
         elif not st.pending:
-            self.pending_panel_clear()
+            self._show_reference()
         if st.capture_stopped:
             self.win.show_banner(f"Capture stopped: {st.capture_stopped}")
         self._paint_overlays()
@@ -186,6 +204,53 @@ class ConsoleController(QObject):
         p.set_state("empty", "PENDING SHOT")
         p.set_banner("No pending shot — Capture when the preview looks right", "warn")
         p.info.setText("")
+
+    def _show_reference(self):
+        """No pending shot: beside the live preview, the stored X-ray being returned to, or
+        the target view's DRR (what the view should look like), else nothing."""
+        p = self.win.pending_panel
+        sv, tv = self.stored_view, self.target_view
+        if sv is not None and sv.shot is not None:
+            self.pending_shown = sv.shot.shot_id
+            self._put_image(p, sv.shot)
+            p.set_state("last", f"STORED {(sv.view or '').upper()} · shot {sv.shot_id} · no exposure needed")
+            p.set_banner(None)
+            p.info.setText("guide the C-arm back: the moves are in the left column")
+        elif tv is not None and tv.image is not None:
+            self.pending_shown = None
+            p.set_image(tv.shown if tv.shown is not None else tv.image)
+            p.set_orientation(dict(tv.labels) if tv.labels else None)
+            p.set_overlay(None)
+            p.set_state("last", f"TARGET {VIEW_NAMES.get(tv.view, tv.view or '').upper()} · DRR (not an X-ray)")
+            p.set_banner(None)
+            p.info.setText("what the view should look like")
+        else:
+            self.pending_panel_clear()
+            if tv is not None and tv.reason:
+                p.info.setText(f"no target view: {tv.reason}")
+
+    def on_target_view(self, ev: TargetViewEvent):
+        self.target_view = ev if ev.view is not None else None
+        if self.state is not None and not self.state.pending:
+            self._show_reference()
+
+    def on_stored_view(self, ev: StoredViewEvent):
+        self.stored_view = ev if ev.shot is not None else None
+        if self.state is not None and not self.state.pending:
+            self._show_reference()
+
+    def on_guidance(self, ev: GuidanceEvent):
+        if self.state is not None and self.state.focus == "views" and ev.mode != "return":
+            self.win.guidance.hide()
+            return
+        self.win.guidance.show_event(ev)
+
+    def on_assessment(self, ev: AssessmentEvent):
+        if ev.kind != "live":
+            return
+        if self.state is None or self.state.focus != "views":
+            return
+        self.win.assessment.show_event(ev)
 
     def on_shot(self, ev: ShotEvent):
         self.shots[ev.shot_id] = ev
@@ -296,10 +361,14 @@ class ConsoleController(QObject):
 
     def _paint_overlays(self):
         ev = self.overlays
+        colour = getattr(ev, "colour", None) if ev is not None else None
         panels = [(self.win.shot_panels[k], self.shown[k]) for k, _ in SHOT_VIEWS]
         panels.append((self.win.pending_panel, self.pending_shown))
         for panel, sid in panels:
-            panel.set_overlay(ev.overlays.get(sid) if ev is not None and sid else None)
+            panel.set_overlay(ev.overlays.get(sid) if ev is not None and sid else None, colour=colour)
+        if colour != self.verdict_colour:                 # the 3D trajectory in the verdict's colour too
+            self.verdict_colour = colour
+            self.win.view3d.set_trajectory_colour(colour)
 
     def on_registration(self, ev: RegistrationEvent):
         self.win.view3d.set_patient_marker(ev.T_pre_P)

@@ -19,6 +19,7 @@ from PySide6.QtWidgets import (QDockWidget, QHBoxLayout, QLabel, QMainWindow, QP
 from console.panels.banner import Banner
 from console.panels.confirm_bar import ConfirmBar
 from console.panels.demo_controls import DemoControls
+from console.panels.guide_panels import AssessmentPanel, GuidancePanel
 from console.panels.header import StatusHeader
 from console.panels.image_panel import ImagePanel
 from console.panels.stage import Stage
@@ -69,7 +70,21 @@ class MainWindow(QMainWindow):
         self.summary.setTextFormat(Qt.TextFormat.RichText)
         self.summary.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         lv.addWidget(self.workflow_bar)
+        returns = QHBoxLayout()
+        self.return_buttons = {}
+        for key, name in SHOT_VIEWS + (("end", "Live"),):
+            b = QPushButton(f"↩ {name}" if key != "end" else "End return")
+            b.setToolTip(f"Return the C-arm to the accepted {name} view (no exposure)" if key != "end"
+                         else "Stop guiding back to a stored view")
+            b.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
+            returns.addWidget(b)
+            self.return_buttons[key] = b
+        lv.addLayout(returns)
+        self.guidance = GuidancePanel()
+        self.assessment = AssessmentPanel()
         lv.addWidget(self.side_warning)
+        lv.addWidget(self.guidance)
+        lv.addWidget(self.assessment)
         lv.addWidget(self.summary, 1)
         self.left = left
         body.addWidget(left)
@@ -148,6 +163,11 @@ class MainWindow(QMainWindow):
             p.set_scale(scale)
         self.left.setFixedWidth(int(round(380 * scale)))
         self.summary.setStyleSheet(f"font-size: {int(round(20 * scale))}px; color: #e8eaed;")
+        self.guidance.set_scale(scale)
+        self.assessment.set_scale(scale)
+        for b in self.return_buttons.values():
+            b.setMinimumHeight(max(40, int(round(52 * scale))))
+            b.setStyleSheet(f"font-size: {max(12, int(round(17 * scale)))}px; padding: 2px;")
         if self.demo_dock is not None:
             self.demo_dock.setMaximumWidth(int(round(290 * max(scale, 0.8))))
         for b in self.preset_buttons.values():

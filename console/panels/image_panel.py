@@ -21,6 +21,7 @@ from PySide6.QtWidgets import QFrame, QLabel, QSizePolicy, QVBoxLayout
 from console.panels.banner import Banner
 
 TRAJ_COLOR = (0, 230, 255)
+VERDICT_RGB = {"green": (0, 158, 115), "amber": (230, 159, 0), "red": (213, 94, 0)}   # Okabe-Ito
 TIP_COLOR = (255, 220, 0)
 SCREW_COLORS = {60: (80, 255, 120), 90: (255, 90, 90)}
 LABEL_COLOR = (255, 200, 60)
@@ -219,9 +220,15 @@ class ImagePanel(QFrame):
     def set_banner(self, text: str | None, level: str = "error"):
         self.banner.say(text, level)
 
-    def set_overlay(self, ov, tick_px: float = 6.0):
+    def set_overlay(self, ov, tick_px: float = 6.0, colour: str | None = None):
         """Draw (or hide, None) the live trajectory: an ``engine.augmentation.TrajectoryOverlay``
-        in pixels of the shown image, computed by the engine; cheap enough for tracker rate."""
+        in pixels of the shown image, computed by the engine; cheap enough for tracker rate.
+        ``colour``: the live assessment's verdict colour ("green" | "amber" | "red"; None: cyan)."""
+        rgb = VERDICT_RGB.get(colour, TRAJ_COLOR)
+        if rgb != getattr(self, "_traj_rgb", TRAJ_COLOR):
+            self._traj_rgb = rgb
+            self.axis_item.setPen(pg.mkPen(rgb, width=3))
+            self.ticks_item.setPen(pg.mkPen(rgb, width=2))
         show = bool(ov is not None and ov.visible)
         for it in (self.axis_item, self.ticks_item, self.tip_item, *self.screw_items.values(),
                    *self.screw_texts.values()):

@@ -92,8 +92,12 @@ def textured_detector(frustum, image_u8: np.ndarray) -> vtkActor:
     return a
 
 
-def cannula_actors(tip_pre, axis_pre, body_mm=150.0, ahead_mm=120.0):
-    """(body tube behind the tip, trajectory line ahead of it, tip sphere)."""
+TRAJECTORY_RGB = {None: (0.0, 0.9, 1.0), "green": (0.0, 0.62, 0.45), "amber": (0.9, 0.62, 0.0),
+                  "red": (0.84, 0.37, 0.0)}
+
+
+def cannula_actors(tip_pre, axis_pre, body_mm=150.0, ahead_mm=120.0, colour: str | None = None):
+    """(body tube behind the tip, trajectory line ahead of it in the verdict's ``colour``, tip sphere)."""
     tip = np.asarray(tip_pre, float)
     ax = np.asarray(axis_pre, float)
     body = vtkLineSource()
@@ -112,7 +116,8 @@ def cannula_actors(tip_pre, axis_pre, body_mm=150.0, ahead_mm=120.0):
     sph.SetCenter(*tip)
     sph.SetRadius(3.0)
     sph.Update()
-    return (_actor(tube.GetOutput(), (0.75, 0.75, 0.8)), _actor(ahead.GetOutput(), (0.0, 0.9, 1.0), 4.0),
+    return (_actor(tube.GetOutput(), (0.75, 0.75, 0.8)),
+            _actor(ahead.GetOutput(), TRAJECTORY_RGB.get(colour, TRAJECTORY_RGB[None]), 4.0),
             _actor(sph.GetOutput(), (1.0, 0.86, 0.0)))
 
 

@@ -41,6 +41,8 @@ class View3D(QWidget):
         self.vtk_widget.SetInteractorStyle(vtkInteractorStyleTrackballCamera())
         self.bone_actor: vtkActor | None = None
         self._bone_wanted = True
+        self._cannula = None
+        self._traj_colour: str | None = None
         self._centre = np.zeros(3)
         self._radius = 300.0
         self._items: dict[str, list] = {}
@@ -128,7 +130,16 @@ class View3D(QWidget):
     def set_cannula(self, tip_pre, axis_pre):
         from console.panels.scene3d import cannula_actors
 
-        self._replace("cannula", None if tip_pre is None else list(cannula_actors(tip_pre, axis_pre)))
+        self._cannula = None if tip_pre is None else (tip_pre, axis_pre)
+        self._replace("cannula", None if tip_pre is None else
+                      list(cannula_actors(tip_pre, axis_pre, colour=self._traj_colour)))
+
+    def set_trajectory_colour(self, colour: str | None):
+        """The cannula's trajectory in the live assessment's verdict colour (None: cyan)."""
+        self._traj_colour = colour
+        if self._cannula is not None:
+            self.set_cannula(*self._cannula)
+            self.request_render()
 
     def set_patient_marker(self, T_pre_P):
         from console.panels.scene3d import axes_actor

@@ -154,7 +154,9 @@ def test_rejected_shot_returns_to_hunting_and_is_counted(console, qtbot):
     st = c.ctl.state
     assert st.step == "ap" and st.view_state == "hunting" and st.step_counts["ap"] == 1
     assert "accept" not in c.enabled() and not c.win.shot_panels["ap"].has_image()
-    assert not c.win.pending_panel.has_image()
+    # no shot beside the preview now: the target view's DRR (or nothing), never the rejected X-ray
+    assert c.ctl.pending_shown is None
+    assert not c.win.pending_panel.has_image() or c.win.pending_panel.title.text().startswith("TARGET")
     bar_matches_engine(c)
 
 
