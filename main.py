@@ -27,6 +27,7 @@ COMMANDS = {
     "track": ("engine.cli.track_cmd", "connect to a tracking source and report its health"),
     "autopilot": ("engine.cli.autopilot_cmd", "run a whole simulated procedure"),
     "report": ("engine.cli.report_cmd", "summary of a recorded session"),
+    "register-xray": ("engine.cli.register_xray_cmd", "register the CT to the patient marker from X-rays (2D/3D)"),
 }
 
 

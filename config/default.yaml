@@ -77,6 +77,21 @@ registration:               # the patient marker was on the phantom during the C
     - [0.0, 0.0, 1.0, -60.0]
     - [0.0, 0.0, 0.0, 1.0]
 
+registration_xray:          # 2D/3D registration from X-rays (register-xray, engine/registration_xray)
+  levels:                   # coarse to fine: image size (longer side), DRR step, blur, optimiser
+    - {size_px: 64, step_mm: 4.0, blur_px: 1.0, optimiser: cmaes, sigma: 6.0, max_evals: 800, gradient_weight: 0.5}
+    - {size_px: 128, step_mm: 2.0, blur_px: 1.0, optimiser: powell, sigma: 0.5, max_evals: 150, gradient_weight: 0.5}
+  popsize: 12               # CMA-ES population
+  search_mm: 40.0           # the search box around the start (translation, rotation about the anatomy)
+  search_deg: 30.0
+  bone_threshold_hu: 150    # the anatomy's centre: centroid of the bone
+  min_similarity: 0.8       # refuse below (calibrated on simulated shots only: check on real ones)
+  max_similarity_gap: 0.15  # refuse a shot this far below the best shot
+  max_disagreement_mm: 2.0  # refuse when a shot registered alone moves the anatomy this far in its image
+  check_evals: 60           # evaluations of that single-shot check
+  min_beam_angle_deg: 15.0  # refuse shots whose beams span less (depth undetermined)
+  seed: 0
+
 drr:
   backend: auto             # auto (CUDA when available) | cpu | torch
   mode: poly

@@ -250,6 +250,58 @@ class Registration:
 
 
 @dataclass(frozen=True)
+class XrayRegLevel:
+    """One resolution of the 2D/3D registration: images ``size_px`` on their longer side,
+    DRR step ``step_mm``, both images blurred by ``blur_px``; ``optimiser`` "cmaes" (global,
+    initial step ``sigma`` in mm and degrees) or "powell" (local refinement, initial step
+    ``sigma``); at most ``max_evals`` cost evaluations (each renders every shot once).
+    Similarity ``(1 - gradient_weight) NCC + gradient_weight GC``."""
+
+    size_px: Annotated[int, Range(16, 2048)] = 64
+    step_mm: Annotated[float, Range(0.25, 10)] = 4.0
+    blur_px: Annotated[float, Range(0, 10)] = 1.0
+    optimiser: Literal["cmaes", "powell"] = "cmaes"
+    sigma: Annotated[float, Range(0.01, 50)] = 6.0
+    max_evals: Annotated[int, Range(10, 100_000)] = 800
+    gradient_weight: Annotated[float, Range(0, 1)] = 0.5
+
+
+def _xray_levels() -> list:
+    return [XrayRegLevel(size_px=64, step_mm=4.0, optimiser="cmaes", sigma=6.0, max_evals=800),
+            XrayRegLevel(size_px=128, step_mm=2.0, optimiser="powell", sigma=0.5, max_evals=150)]
+
+
+@dataclass(frozen=True)
+class RegistrationXray:
+    """2D/3D registration of the CT from X-rays (``register-xray``, engine/registration_xray).
+
+    Search: within ``search_mm`` / ``search_deg`` of the start, rotations about the
+    anatomy's centre (centroid of HU >= ``bone_threshold_hu``). Refusals: a shot's
+    similarity below ``min_similarity``; with several shots, beams spanning less than
+    ``min_beam_angle_deg`` (depth along the beam undetermined), or a shot that, registered
+    alone from the joint result (``check_evals`` evaluations at the last level), moves the
+    anatomy more than ``max_disagreement_mm`` in its own image (mm at the anatomy).
+    """
+
+    levels: list[XrayRegLevel] = field(default_factory=_xray_levels)
+    popsize: Annotated[int, Range(4, 200)] = 12
+    search_mm: Annotated[float, Range(1, 200)] = 40.0
+    search_deg: Annotated[float, Range(1, 90)] = 30.0
+    bone_threshold_hu: float = 150.0
+    min_similarity: Annotated[float, Range(-1, 1)] = 0.8
+    max_similarity_gap: Annotated[float, Range(0, 2)] = 0.15
+    max_disagreement_mm: Annotated[float, Range(0.01, 100)] = 2.0
+    check_evals: Annotated[int, Range(0, 100_000)] = 60
+    min_beam_angle_deg: Annotated[float, Range(0, 90)] = 15.0
+    seed: Annotated[int, Range(0)] = 0
+
+    def validate(self) -> str | None:
+        if not self.levels:
+            return "levels: at least one level is needed"
+        return None
+
+
+@dataclass(frozen=True)
 class DRRConfig:
     """DRR rendering: backend, physics, preview sizes, progressive refinement."""
 
@@ -314,6 +366,7 @@ class Config:
     tracking: Tracking = field(default_factory=Tracking)
     ct: CTConfig = field(default_factory=CTConfig)
     registration: Registration = field(default_factory=lambda: Registration(state="unknown"))
+    registration_xray: RegistrationXray = field(default_factory=RegistrationXray)
     drr: DRRConfig = field(default_factory=DRRConfig)
     threads: Threads = field(default_factory=Threads)
     ui: UIConfig = field(default_factory=UIConfig)
@@ -341,15 +394,16 @@ def parse_config(data, file="<config>") -> Config:
     return parse_section(data, Config, "", file)
 
 
-def load_config(path) -> Config:
-    """Read and validate a YAML config file. Raises ConfigError with file, key and reason."""
+def read_yaml(path) -> tuple[bytes, object]:
+    """(bytes, parsed document) of a YAML file, safe loader. Raises ConfigError naming the
+    file (unreadable, not UTF-8, a syntax error with its line)."""
     p = Path(path)
     try:
         raw = p.read_bytes()
     except OSError as exc:
         raise ConfigError(p, "", f"cannot read ({exc.strerror or exc})") from None
     try:
-        data = yaml.safe_load(raw.decode("utf-8"))
+        return raw, yaml.safe_load(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise ConfigError(p, "", "not UTF-8 text") from None
     except yaml.YAMLError as exc:
@@ -357,6 +411,12 @@ def load_config(path) -> Config:
         where = f"line {mark.line + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or "invalid YAML"
         raise ConfigError(p, "", f"{where}{problem}") from None
+
+
+def load_config(path) -> Config:
+    """Read and validate a YAML config file. Raises ConfigError with file, key and reason."""
+    p = Path(path)
+    raw, data = read_yaml(p)
     if data is None:
         data = {}
     if not isinstance(data, dict):

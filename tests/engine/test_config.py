@@ -53,6 +53,12 @@ def write(tmp_path, text, name="c.yaml"):
     ("display: {rotate_deg: 45}", "display.rotate_deg", "one of"),
     ("session: {share_bilateral_views: yes please}", "session.share_bilateral_views", "true or false"),
     ("carm: {source_to_isocenter_mm: 1500}", "carm.source_to_isocenter_mm", "smaller"),
+    ("registration_xray: {levels: []}", "registration_xray.levels", "at least one"),
+    ("registration_xray: {levels: [{optimiser: cma}]}", "registration_xray.levels[0].optimiser",
+     "did you mean 'cmaes'"),
+    ("registration_xray: {levels: [{size_px: 8}]}", "registration_xray.levels[0].size_px", ">= 16"),
+    ("registration_xray: {min_similarity: 1.5}", "registration_xray.min_similarity", "<= 1"),
+    ("registration_xray: {seed: -1}", "registration_xray.seed", ">= 0"),
 ])
 def test_bad_values_name_file_key_and_problem(tmp_path, text, key, words):
     p = write(tmp_path, text)
@@ -62,6 +68,12 @@ def test_bad_values_name_file_key_and_problem(tmp_path, text, key, words):
     assert err.key == key
     assert words in err.message
     assert str(p) in str(err) and "\n" not in str(err)
+
+
+def test_default_yaml_states_the_registration_xray_defaults():
+    """config/default.yaml spells out every registration_xray setting; they must be the
+    typed defaults, so a config without the section behaves as the demo does."""
+    assert load_config(DEFAULT).registration_xray == Config().registration_xray
 
 
 def test_missing_required_key_in_list_item(tmp_path):

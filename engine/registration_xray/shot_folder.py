@@ -1,0 +1,90 @@
+"""Read a ``register-xray --shots DIR`` folder: ``NN.png`` + ``NN.json`` per shot.
+
+``NN.png``: 8- or 16-bit grey, detector intensities in the detector frame (brighter = less
+attenuated), 0 outside the field of view. ``NN.json``: ``{"K": 3x3, "width": W,
+"height": H, "T_P_source": 4x4}`` as a session's shots record them. Shots are returned in
+name order. Every problem raises ``XRayImportError(file, reason)`` or ``GeometryError``
+naming the file: a PNG without its JSON or the reverse, an unreadable or colour image, a
+size that differs from the JSON's, a non-rigid ``T_P_source``, a bad ``K``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from engine.geometry import GeometryError, RigidTransform, validate_intrinsics
+from engine.registration_xray.driver import XrayShot
+from engine.xray.source import XRayImportError
+
+RIGID_TOL = 1e-4           # matrices written with ~6 decimals
+
+
+def _read_png(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise XRayImportError(path, "not a readable PNG image")
+    if img.ndim == 3:
+        if img.shape[2] in (3, 4) and np.array_equal(img[..., 0], img[..., 1]) \
+                and np.array_equal(img[..., 0], img[..., 2]):
+            img = img[..., 0]
+        else:
+            raise XRayImportError(path, "a colour image; expected 8- or 16-bit grey detector intensities")
+    if img.dtype not in (np.uint8, np.uint16):
+        raise XRayImportError(path, f"{img.dtype} pixels; expected 8- or 16-bit grey")
+    if not img.any():
+        raise XRayImportError(path, "the image is blank (every pixel 0)")
+    return img
+
+
+def _read_meta(path: Path) -> dict:
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise XRayImportError(path, f"not valid JSON ({getattr(exc, 'msg', exc)})") from None
+    if not isinstance(d, dict):
+        raise XRayImportError(path, "expected a JSON object")
+    missing = [k for k in ("K", "width", "height", "T_P_source") if k not in d]
+    if missing:
+        raise XRayImportError(path, f"missing {', '.join(missing)}")
+    return d
+
+
+def _size(v, what: str, path: Path) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise XRayImportError(path, f"{what} must be a positive integer, got {v!r}")
+    return v
+
+
+def read_shot(png: Path, meta_path: Path) -> XrayShot:
+    """One shot from its two files (see the module docstring for the checks)."""
+    d = _read_meta(meta_path)
+    try:
+        K = validate_intrinsics(d["K"], "K")
+        T = RigidTransform.from_matrix(d["T_P_source"], "T_P_source", tol=RIGID_TOL)
+    except GeometryError as exc:
+        raise GeometryError(f"{meta_path}: {exc}") from None
+    w, h = _size(d["width"], "width", meta_path), _size(d["height"], "height", meta_path)
+    img = _read_png(png)
+    if img.shape != (h, w):
+        raise XRayImportError(png, f"image is {img.shape[1]}x{img.shape[0]} pixels but "
+                                   f"{meta_path.name} says {w}x{h}")
+    return XrayShot(png.stem, img, K, T, kind="intensity")
+
+
+def read_shot_folder(folder) -> list[XrayShot]:
+    """Every ``NN.png`` / ``NN.json`` pair in ``folder``, in name order (at least one)."""
+    f = Path(folder)
+    if not f.is_dir():
+        raise XRayImportError(f, "shots folder not found" if not f.exists() else "not a folder")
+    pngs = {p.stem: p for p in f.iterdir() if p.suffix.lower() == ".png" and p.is_file()}
+    metas = {p.stem: p for p in f.iterdir() if p.suffix.lower() == ".json" and p.is_file()}
+    for stem in sorted(set(pngs) ^ set(metas)):
+        have, lack = (pngs[stem], f"{stem}.json") if stem in pngs else (metas[stem], f"{stem}.png")
+        raise XRayImportError(have, f"has no {lack} beside it")
+    if not pngs:
+        raise XRayImportError(f, "no shots (NN.png with NN.json) in the folder")
+    return [read_shot(pngs[s], metas[s]) for s in sorted(pngs)]
