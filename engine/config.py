@@ -268,7 +268,7 @@ class XrayRegLevel:
 
 def _xray_levels() -> list:
     return [XrayRegLevel(size_px=64, step_mm=4.0, optimiser="cmaes", sigma=6.0, max_evals=800),
-            XrayRegLevel(size_px=128, step_mm=2.0, optimiser="powell", sigma=0.5, max_evals=150)]
+            XrayRegLevel(size_px=128, step_mm=3.0, optimiser="powell", sigma=0.5, max_evals=150)]
 
 
 @dataclass(frozen=True)

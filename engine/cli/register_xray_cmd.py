@@ -62,7 +62,7 @@ def run(args) -> int:
     init, out = _check_paths(args)
     T0 = read_registration(init)              # ConfigError: unreadable or bad content
 
-    from engine.registration_xray.shot_folder import read_shot_folder
+    from engine.registration_xray.shots import read_shot_folder
     from engine.xray.source import XRayImportError
 
     try:

@@ -29,6 +29,7 @@ from engine.drr.view import View
 from engine.geometry import GeometryError, RigidTransform
 from engine.registration_xray.cmaes import cmaes_minimize
 from engine.registration_xray.pose import CentredPose, anatomy_centre, target_error_mm, target_points
+from engine.registration_xray.shots import XrayShot
 from engine.registration_xray.similarity import ShotLevel, line_integrals, make_level
 
 
@@ -38,25 +39,6 @@ TOL_PIXELS = 0.05
 
 class RegistrationCancelled(Exception):
     """``cancel()`` returned True; nothing was produced."""
-
-
-@dataclass(frozen=True, eq=False)
-class XrayShot:
-    """One X-ray for registration, in the detector frame.
-
-    ``image`` (H, W): ``kind`` "intensity" (detector intensities, brighter = less
-    attenuated, 0 outside the field of view: the CLI's PNGs) or "attenuation" (``-ln(I/I0)``,
-    bone bright: ``XRayImage.image``, a session's stored shots). ``mask``: True inside the
-    field of view (None: the non-zero pixels for "intensity", every pixel otherwise).
-    ``K``: intrinsics of this image; ``T_P_source``: the source on the patient marker.
-    """
-
-    name: str
-    image: np.ndarray
-    K: np.ndarray
-    T_P_source: RigidTransform
-    kind: str = "intensity"
-    mask: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)

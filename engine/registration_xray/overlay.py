@@ -15,7 +15,7 @@ import numpy as np
 from engine.drr.projector import DrrImage, Projector
 from engine.drr.view import View
 from engine.geometry import RigidTransform
-from engine.registration_xray.similarity import level_intrinsics
+from engine.registration_xray.similarity import level_intrinsics, line_integrals
 
 
 def drr_for_shot(projector: Projector, shot, T_P_Pre: RigidTransform, *,
@@ -47,13 +47,30 @@ def edge_overlay(raw: np.ndarray, low: float = 0.08, high: float = 0.2,
     return cv2.Canny(u8, int(low * 255), int(high * 255), L2gradient=True) > 0
 
 
-def checkerboard(shot_att: np.ndarray, drr_raw: np.ndarray, tiles: int = 8,
-                 mask=None) -> np.ndarray:
-    """float32 (H, W) in [0, 1], bone bright: alternating squares of the shot's line
-    integrals (``-ln I`` or the attenuation image) and the DRR, each windowed to its own
-    1st-99th percentile inside ``mask`` (same size, e.g. a DRR from :func:`drr_for_shot`
-    at the shot's size)."""
-    a, b = np.asarray(shot_att), np.asarray(drr_raw)
+def shot_line_integrals(shot, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """(line integrals, field-of-view mask) of an ``XrayShot`` area-resized to
+    ``width`` x ``height`` (e.g. a DRR's from :func:`drr_for_shot`); bone bright."""
+    L, valid = line_integrals(shot.image, shot.kind, shot.mask)
+    if L.shape != (height, width):
+        v = valid.astype(np.float64)
+        num = cv2.resize(L * v, (width, height), interpolation=cv2.INTER_AREA)
+        cover = cv2.resize(v, (width, height), interpolation=cv2.INTER_AREA)
+        valid = cover > 0.5
+        L = np.where(valid, num / np.maximum(cover, 1e-12), 0.0)
+    return L, valid
+
+
+def checkerboard(shot, drr: DrrImage, tiles: int = 8) -> np.ndarray:
+    """float32 (H, W) in [0, 1] at the DRR's size, bone bright, 0 outside the field of
+    view: alternating squares of the shot and the DRR, each windowed to its own 1st-99th
+    percentile inside the field of view. Edges that run on across the squares: aligned."""
+    L, valid = shot_line_integrals(shot, drr.view.width, drr.view.height)
+    return checkerboard_arrays(L, drr.raw, tiles, valid)
+
+
+def checkerboard_arrays(a: np.ndarray, b: np.ndarray, tiles: int = 8, mask=None) -> np.ndarray:
+    """:func:`checkerboard` of two same-size images (top-left square from ``a``)."""
+    a, b = np.asarray(a), np.asarray(b)
     if a.shape != b.shape:
         raise ValueError(f"shot {a.shape} and DRR {b.shape} differ in size")
     H, W = a.shape

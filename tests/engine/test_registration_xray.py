@@ -12,8 +12,9 @@ import pytest
 
 from engine.config import parse_config
 from engine.geometry import RigidTransform, pose_distance
-from engine.registration_xray import (Progress, RegistrationCancelled, XrayShot, drr_for_shot,
-                                      edge_overlay, register_xray)
+from engine.registration_xray import (Progress, RegistrationCancelled, XrayShot, checkerboard,
+                                      drr_for_shot, edge_overlay, register_xray)
+from engine.registration_xray.overlay import shot_line_integrals
 from engine.registration_xray.pose import anatomy_centre, target_error_mm, target_points
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -68,14 +69,21 @@ def test_two_shots_recover_the_pose_from_12_mm_and_9_degrees_off(scene):
     assert res.moved_mm == pytest.approx(target_error_mm(start, res.T_P_Pre, pts))
     assert res.seconds > 0 and res.evaluations > 100
 
-    # the DRR at the result, in a shot's geometry, lines up with the shot: its edges sit on
-    # the shot's strong gradients
+    # the DRR at the result, in the shot's geometry, matches the shot (the start's does not)
     from engine.drr.projector import Projector
 
     with Projector(vol, backend="cpu", threads=1, mode="mono") as proj:
         drr = drr_for_shot(proj, shots[0], res.T_P_Pre, max_px=64)
-    assert drr.raw.shape == (64, 64)
+        off = drr_for_shot(proj, shots[0], start, max_px=64)
+    assert drr.raw.shape == (64, 64) and drr.view.width == 64
+    L, fov = shot_line_integrals(shots[0], 64, 64)
+
+    def ncc(img):
+        return np.corrcoef(img.raw[fov], L[fov])[0, 1]
+    assert ncc(drr) > 0.9 and ncc(drr) > ncc(off) + 0.1, (ncc(drr), ncc(off))
     assert edge_overlay(drr.raw).any()
+    board = checkerboard(shots[0], drr, tiles=4)
+    assert board.shape == (64, 64) and board[~fov].max() == 0.0
 
 
 def test_a_single_shot_of_another_region_is_refused(scene):

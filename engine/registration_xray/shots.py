@@ -1,26 +1,77 @@
-"""Read a ``register-xray --shots DIR`` folder: ``NN.png`` + ``NN.json`` per shot.
+"""The registration's input: :class:`XrayShot`, from a ``--shots DIR`` folder or a session's
+``XRayImage``.
 
-``NN.png``: 8- or 16-bit grey, detector intensities in the detector frame (brighter = less
-attenuated), 0 outside the field of view. ``NN.json``: ``{"K": 3x3, "width": W,
-"height": H, "T_P_source": 4x4}`` as a session's shots record them. Shots are returned in
-name order. Every problem raises ``XRayImportError(file, reason)`` or ``GeometryError``
-naming the file: a PNG without its JSON or the reverse, an unreadable or colour image, a
-size that differs from the JSON's, a non-rigid ``T_P_source``, a bad ``K``.
+Folder (``register-xray --shots DIR``): ``NN.png`` + ``NN.json`` per shot. ``NN.png``: 8- or
+16-bit grey, detector intensities in the detector frame (brighter = less attenuated), 0
+outside the field of view. ``NN.json``: ``{"K": 3x3, "width": W, "height": H,
+"T_P_source": 4x4}`` as a session's shots record them. Shots are returned in name order.
+Every problem raises ``XRayImportError(file, reason)`` or ``GeometryError`` naming the file:
+a PNG without its JSON or the reverse, an unreadable or colour image, a size that differs
+from the JSON's, a non-rigid ``T_P_source``, a bad ``K``.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import cv2
 import numpy as np
 
 from engine.geometry import GeometryError, RigidTransform, validate_intrinsics
-from engine.registration_xray.driver import XrayShot
-from engine.xray.source import XRayImportError
+from engine.registration_xray.similarity import KINDS
+from engine.xray.source import XRayImportError, fov_mask
 
-RIGID_TOL = 1e-4           # matrices written with ~6 decimals
+RIGID_TOL = 1e-4           # matrices written with ~6 decimals (as config files allow)
+
+
+@dataclass(frozen=True, eq=False)
+class XrayShot:
+    """One X-ray for registration, in the detector frame (validated on construction:
+    ``GeometryError`` / ``ValueError`` with the shot's name).
+
+    ``image`` (H, W): ``kind`` "intensity" (detector intensities, brighter = less
+    attenuated, 0 outside the field of view: the CLI's PNGs) or "attenuation"
+    (``-ln(I/I0)``, bone bright: ``XRayImage.image``). ``mask``: True inside the field of
+    view (None: the non-zero pixels for "intensity", every pixel otherwise). ``K``:
+    intrinsics of this image; ``T_P_source``: the source on the patient marker (4x4 or
+    RigidTransform).
+    """
+
+    name: str
+    image: np.ndarray
+    K: np.ndarray
+    T_P_source: RigidTransform
+    kind: str = "intensity"
+    mask: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        what = f"shot {self.name}"
+        if self.kind not in KINDS:
+            raise ValueError(f"{what}: kind must be 'intensity' or 'attenuation', not {self.kind!r}")
+        img = np.asarray(self.image)
+        if img.ndim != 2 or min(img.shape) < 1:
+            raise GeometryError(f"{what}: image must be a non-empty 2D array, got shape {img.shape}")
+        if self.mask is not None and np.shape(self.mask) != img.shape:
+            raise GeometryError(f"{what}: mask {np.shape(self.mask)} and image {img.shape} differ in size")
+        K = validate_intrinsics(self.K, f"{what}: K")
+        T = self.T_P_source
+        if not isinstance(T, RigidTransform):
+            T = RigidTransform.from_matrix(T, f"{what}: T_P_source", tol=RIGID_TOL)
+        object.__setattr__(self, "image", img)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "T_P_source", T)
+
+    @classmethod
+    def from_xray_image(cls, name: str, xray, T_P_source) -> "XrayShot":
+        """A shot from an ``engine.xray.XRayImage`` (attenuation, bone bright) and its
+        frozen ``T_P_source``; the field of view from ``meta["fov_circle_px"]`` when the
+        source recorded it, else every pixel."""
+        circle = xray.meta.get("fov_circle_px")
+        mask = fov_mask(xray.image.shape, tuple(circle)) if circle else None
+        return cls(name, xray.image, xray.K, T_P_source, kind="attenuation", mask=mask)
 
 
 def _read_png(path: Path) -> np.ndarray:
