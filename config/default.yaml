@@ -80,7 +80,7 @@ registration:               # the patient marker was on the phantom during the C
 registration_xray:          # 2D/3D registration from X-rays (register-xray, engine/registration_xray)
   levels:                   # coarse to fine: image size (longer side), DRR step, blur, optimiser
     - {size_px: 64, step_mm: 4.0, blur_px: 1.0, optimiser: cmaes, sigma: 6.0, max_evals: 800, gradient_weight: 0.5}
-    - {size_px: 128, step_mm: 2.0, blur_px: 1.0, optimiser: powell, sigma: 0.5, max_evals: 150, gradient_weight: 0.5}
+    - {size_px: 128, step_mm: 3.0, blur_px: 1.0, optimiser: powell, sigma: 0.5, max_evals: 150, gradient_weight: 0.5}
   popsize: 12               # CMA-ES population
   search_mm: 40.0           # the search box around the start (translation, rotation about the anatomy)
   search_deg: 30.0
