@@ -89,7 +89,7 @@ registration_xray:          # 2D/3D registration from X-rays (register-xray, eng
   max_similarity_gap: 0.15  # refuse a shot this far below the best shot
   max_disagreement_mm: 2.0  # refuse when a shot registered alone moves the anatomy this far in its image
   check_evals: 60           # evaluations of that single-shot check
-  min_beam_angle_deg: 15.0  # refuse shots whose beams span less (depth undetermined)
+  min_beam_angle_deg: 15.0  # refuse one shot, or shots whose beams span less (depth undetermined)
   seed: 0
 
 drr:

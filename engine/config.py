@@ -277,10 +277,11 @@ class RegistrationXray:
 
     Search: within ``search_mm`` / ``search_deg`` of the start, rotations about the
     anatomy's centre (centroid of HU >= ``bone_threshold_hu``). Refusals: a shot's
-    similarity below ``min_similarity``; with several shots, beams spanning less than
-    ``min_beam_angle_deg`` (depth along the beam undetermined), or a shot that, registered
-    alone from the joint result (``check_evals`` evaluations at the last level), moves the
-    anatomy more than ``max_disagreement_mm`` in its own image (mm at the anatomy).
+    similarity below ``min_similarity`` or more than ``max_similarity_gap`` below the best
+    shot's; one shot, or beams spanning less than ``min_beam_angle_deg`` (depth along the
+    beam undetermined); a shot that, registered alone from the joint result
+    (``check_evals`` evaluations at the last level), moves the anatomy more than
+    ``max_disagreement_mm`` in its own image (mm at the anatomy).
     """
 
     levels: list[XrayRegLevel] = field(default_factory=_xray_levels)

@@ -5,8 +5,8 @@
    (wrong anatomy, wrong side, a shot of something else, a start outside the capture
    range). Similarities are those of the last level (its size and blur).
 2. The result on the edge of the search box: the optimum was not found inside it.
-3. With two or more shots: their beams span less than ``min_beam_angle_deg`` (the depth
-   along the beam is then not determined by the images).
+3. One shot, or beams that span less than ``min_beam_angle_deg``: the depth along the
+   beam is then not determined by the images (``min_beam_angle_deg: 0`` accepts that).
 4. With two or more shots: each is registered alone from the joint result (Powell,
    ``check_evals`` evaluations at the last level); if that moves the anatomy by more than
    ``max_disagreement_mm`` in the shot's own image (mm at the anatomy: what that shot
@@ -51,13 +51,12 @@ def trust_checks(run, cost, level, shots, x, sims, rng) -> tuple[list[str], list
         reasons.append(f"the result lies at the edge of the search range ({cfg.search_mm:g} mm, "
                        f"{cfg.search_deg:g}°): start closer")
     disagreement = [None] * len(shots)
-    if len(shots) < 2:
-        return reasons, disagreement
     spread = beam_spread_deg(shots)
     if spread < cfg.min_beam_angle_deg:
-        reasons.append(f"the shots' beams span {spread:.1f}° (< {cfg.min_beam_angle_deg:g}°): the "
-                       "depth along the beam is not determined; add a shot >= 20° apart")
-    if cfg.check_evals <= 0:
+        what = ("one shot" if len(shots) == 1 else f"the shots' beams span {spread:.1f}° "
+                f"(< {cfg.min_beam_angle_deg:g}°)")
+        reasons.append(f"{what}: the depth along the beam is not determined; add a shot >= 20° apart")
+    if len(shots) < 2 or cfg.check_evals <= 0:
         return reasons, disagreement
     pose = run.pose
     T = pose.T_P_Pre(x)

@@ -98,6 +98,7 @@ def test_a_single_shot_of_another_region_is_refused(scene):
     res = register(vol, [XrayShot("01", img, K, claimed)], xs.T_P_PRE_TRUE, fast_cfg())
     assert not res.accepted
     assert any("similarity" in r and "01" in r for r in res.reasons), res.reasons
+    assert any(r.startswith("one shot: the depth along the beam") for r in res.reasons)
     assert res.shots[0].similarity < 0.8 and res.shots[0].disagreement_mm is None
 
 
