@@ -61,8 +61,10 @@ def trust_checks(run, cost, level, shots, x, sims, rng) -> tuple[list[str], list
     pose = run.pose
     T = pose.T_P_Pre(x)
     pts = target_points(pose.centre_pre)
+    joint = float(np.mean(sims))
     for i, s in enumerate(shots):
-        solo = _Cost(run, [cost.levels[i]], [s], cost.step, f"checking shot {s.name}")
+        run.report(f"checking shot {s.name} against the others", joint, x, force=True)
+        solo = _Cost(run, [cost.levels[i]], [s], cost.step, None)
         xs = optimise_level(run, solo, _local(level), x, rng, max_evals=cfg.check_evals)
         d = in_plane_error_mm(s.K, s.T_P_source, T, pose.T_P_Pre(xs), pts)
         disagreement[i] = d

@@ -97,7 +97,9 @@ class _Cost:
     """-(mean similarity) of the shots at parameter vectors; counts, reports, cancels."""
 
     def __init__(self, run: "_Run", level_shots: list[ShotLevel], shots, step_mm: float,
-                 stage: str):
+                 stage: str | None):
+        """``stage`` None: a side search (the trust checks) that reports no progress of
+        its own, so the operator keeps seeing the joint result."""
         self.run, self.levels, self.shots, self.step = run, level_shots, shots, step_mm
         self.stage = stage
         self.best = (np.inf, None)
@@ -120,7 +122,8 @@ class _Cost:
         f = -float(np.mean(self.per_shot(x)))
         if f < self.best[0]:
             self.best = (f, np.array(x, dtype=np.float64))
-        self.run.report(self.stage, -self.best[0], self.best[1])
+        if self.stage is not None:
+            self.run.report(self.stage, -self.best[0], self.best[1])
         return f
 
 
@@ -197,7 +200,7 @@ def register_xray(volume: Volume, shots: Sequence[XrayShot], T_P_Pre_init: Rigid
                         "similarity": -cost.best[0], "seconds": clock() - t0})
         final = cost
         sims = final.per_shot(x)
-        run.report("checking", float(np.mean(sims)), x, force=True)
+        run.report("checking the result", float(np.mean(sims)), x, force=True)
         reasons, disagreement = trust_checks(run, final, cfg.levels[-1], shots, x, sims, rng)
     T = pose.T_P_Pre(x)
     pts = target_points(centre)

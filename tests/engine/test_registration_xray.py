@@ -59,7 +59,8 @@ def test_two_shots_recover_the_pose_from_12_mm_and_9_degrees_off(scene):
     start = _start(centre, [7.0, -6.0, 8.0], [-5.0, 6.0, 4.5])     # |t| 12.2 mm, 9.0°
     pts = target_points(centre)                                    # 40-70 mm from the centre
     assert target_error_mm(start, xs.T_P_PRE_TRUE, pts) > 10.0
-    res = register(vol, shots, start, fast_cfg())
+    seen = []
+    res = register(vol, shots, start, fast_cfg(), progress=seen.append)
     err = target_error_mm(res.T_P_Pre, xs.T_P_PRE_TRUE, pts)
     _, rot = pose_distance(res.T_P_Pre, xs.T_P_PRE_TRUE)
     assert err < 1.0 and rot < 0.5, (err, rot, res.reasons)
@@ -68,6 +69,10 @@ def test_two_shots_recover_the_pose_from_12_mm_and_9_degrees_off(scene):
     assert all(s.similarity > 0.9 and s.disagreement_mm < 1.0 for s in res.shots)
     assert res.moved_mm == pytest.approx(target_error_mm(start, res.T_P_Pre, pts))
     assert res.seconds > 0 and res.evaluations > 100
+    # while the shots are checked one by one, progress shows the joint result, not a side search
+    checks = [p for p in seen if p.stage.startswith("checking shot")]
+    assert [p.stage.split()[2] for p in checks] == ["ap", "inlet"]
+    assert all(np.allclose(p.T_P_Pre.matrix, res.T_P_Pre.matrix) for p in checks)
 
     # the DRR at the result, in the shot's geometry, matches the shot (the start's does not)
     from engine.drr.projector import Projector
