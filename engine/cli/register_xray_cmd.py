@@ -28,17 +28,6 @@ def add_arguments(p) -> None:
                    help="CPU threads (default: the config's threads.numba)")
 
 
-def _document(res, load_s: float) -> dict:
-    return {"schema": "register/1", "method": "xray", "T_P_Pre": res.T_P_Pre.to_list(),
-            "similarity": round(res.similarity, 6), "seconds": round(res.seconds, 3),
-            "load_seconds": round(load_s, 3), "accepted": res.accepted, "reasons": list(res.reasons),
-            "evaluations": res.evaluations, "moved_mm": round(res.moved_mm, 3),
-            "centre_pre_mm": [round(float(v), 3) for v in res.centre_pre],
-            "shots": [{"name": s.name, "similarity": round(s.similarity, 6),
-                       "disagreement_mm": None if s.disagreement_mm is None else round(s.disagreement_mm, 3)}
-                      for s in res.shots]}
-
-
 def _check_paths(args):
     from pathlib import Path
 
@@ -79,7 +68,7 @@ def run(args) -> int:
     load_s = time.monotonic() - t0
     res = register_xray(volume, shots, T0, cfg.registration_xray,
                         threads=args.threads or cfg.threads.numba, backend=cfg.drr.backend)
-    doc = _document(res, load_s)
+    doc = {**res.to_dict(), "load_seconds": round(load_s, 3)}
     if args.json:
         sys.stdout.write(json.dumps(doc) + "\n")
     if not res.accepted:

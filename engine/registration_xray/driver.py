@@ -81,6 +81,21 @@ class XrayRegistrationResult:
     centre_pre: np.ndarray
     levels: tuple[dict, ...] = field(default=())
 
+    def to_dict(self) -> dict:
+        """JSON-ready: the ``register/1`` fields of method "xray" (DESIGN.md) plus the start,
+        the checks' verdict and the per-level log, for the CLI and the session journal."""
+        return {"schema": "register/1", "method": "xray", "T_P_Pre": self.T_P_Pre.to_list(),
+                "similarity": round(self.similarity, 6), "seconds": round(self.seconds, 3),
+                "accepted": self.accepted, "reasons": list(self.reasons),
+                "evaluations": self.evaluations, "moved_mm": round(self.moved_mm, 3),
+                "T_P_Pre_init": self.T_P_Pre_init.to_list(),
+                "centre_pre_mm": [round(float(v), 3) for v in self.centre_pre],
+                "shots": [{"name": s.name, "similarity": round(s.similarity, 6),
+                           "disagreement_mm": None if s.disagreement_mm is None
+                           else round(s.disagreement_mm, 3)} for s in self.shots],
+                "levels": [{k: round(v, 4) if isinstance(v, float) else v for k, v in lv.items()}
+                           for lv in self.levels]}
+
 
 def _level_shots(shots: Sequence[XrayShot], level: XrayRegLevel) -> list[ShotLevel]:
     out = []
