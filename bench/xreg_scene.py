@@ -63,35 +63,30 @@ def pelvis_ct(voxel_mm: float = 1.0, stl: Path | None = None) -> Volume:
     lo = tri.reshape(-1, 3).min(0) - 45.0
     hi = tri.reshape(-1, 3).max(0) + 45.0
     shape = tuple(int(np.ceil((h - l) / voxel_mm)) + 1 for l, h in zip(lo, hi))
-    # inside = odd number of surface crossings along +z through each voxel column
-    xs = lo[0] + voxel_mm * np.arange(shape[0])
-    ys = lo[1] + voxel_mm * np.arange(shape[1])
-    hits: dict[tuple[int, int], list[float]] = {}
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    for k in range(len(tri)):
-        p = tri[k]
-        i0, i1 = np.searchsorted(xs, [p[:, 0].min(), p[:, 0].max()])
-        j0, j1 = np.searchsorted(ys, [p[:, 1].min(), p[:, 1].max()])
-        if i0 >= i1 or j0 >= j1:
-            continue
-        X, Y = np.meshgrid(xs[i0:i1], ys[j0:j1], indexing="ij")
-        e1, e2 = b[k, :2] - a[k, :2], c[k, :2] - a[k, :2]
-        det = e1[0] * e2[1] - e1[1] * e2[0]
-        if abs(det) < 1e-12:
-            continue
-        qx, qy = X - a[k, 0], Y - a[k, 1]
-        u = (qx * e2[1] - qy * e2[0]) / det
-        v = (e1[0] * qy - e1[1] * qx) / det
-        inside = (u >= 0) & (v >= 0) & (u + v < 1)
-        z = a[k, 2] + u * (b[k, 2] - a[k, 2]) + v * (c[k, 2] - a[k, 2])
-        for ii, jj, zz in zip(*np.nonzero(inside), z[inside]):
-            hits.setdefault((i0 + ii, j0 + jj), []).append(zz)
-    bone = np.zeros(shape, bool)
-    zs = lo[2] + voxel_mm * np.arange(shape[2])
-    for (i, j), zl in hits.items():
-        zl = np.sort(zl)
-        for z0, z1 in zip(zl[0::2], zl[1::2]):
-            bone[i, j, (zs >= z0) & (zs <= z1)] = True
+    # inside = an odd number of surface crossings below the voxel along its +z column
+    xs, ys = lo[0] + voxel_mm * np.arange(shape[0]), lo[1] + voxel_mm * np.arange(shape[1])
+    i0 = np.searchsorted(xs, tri[:, :, 0].min(1))
+    j0 = np.searchsorted(ys, tri[:, :, 1].min(1))
+    spans = np.ceil((tri[:, :, :2].max(1) - tri[:, :, :2].min(1)).max(1) / voxel_mm).astype(int) + 1
+    crossings = np.zeros((shape[0], shape[1], shape[2] + 1), np.int32)
+    for span in np.unique(spans):                 # triangles of one size at a time
+        t = spans == span
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        di, dj = np.meshgrid(np.arange(span), np.arange(span), indexing="ij")
+        I, J = i0[t, None] + di.ravel(), j0[t, None] + dj.ravel()   # candidate columns
+        inside = (I < shape[0]) & (J < shape[1])
+        I, J = np.minimum(I, shape[0] - 1), np.minimum(J, shape[1] - 1)
+        e1, e2 = (b - a)[:, None, :], (c - a)[:, None, :]
+        det = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
+        qx, qy = xs[I] - a[:, None, 0], ys[J] - a[:, None, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = (qx * e2[..., 1] - qy * e2[..., 0]) / det
+            v = (e1[..., 0] * qy - e1[..., 1] * qx) / det
+        hit = inside & (u >= 0) & (v >= 0) & (u + v < 1) & (np.abs(det) > 1e-12)
+        z = a[:, None, 2] + u * e1[..., 2] + v * e2[..., 2]
+        k = np.clip(np.ceil((z[hit] - lo[2]) / voxel_mm).astype(int), 0, shape[2])
+        np.add.at(crossings, (I[hit], J[hit], k), 1)
+    bone = (np.cumsum(crossings, axis=2)[..., :shape[2]] % 2) == 1
     bone = ndi.binary_opening(bone, iterations=1)
     shell = bone & ~ndi.binary_erosion(bone, iterations=max(1, int(round(2.0 / voxel_mm))))
     hu = np.full(shape, -1000, np.int16)

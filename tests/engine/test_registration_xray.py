@@ -107,6 +107,22 @@ def test_a_single_shot_of_another_region_is_refused(scene):
     assert res.shots[0].similarity < 0.8 and res.shots[0].disagreement_mm is None
 
 
+@pytest.mark.skipif(not (xs.MEAN_PELVIS / "pelvis_mean.stl").is_file(),
+                    reason="the mean pelvis (shared/data/pelvis) is not beside this checkout")
+def test_a_shot_of_another_pelvis_is_refused(scene):
+    """A shot of the real mean pelvis (another patient, as it were) against the phantom CT."""
+    vol, centre, shots = scene
+    other = xs.pelvis_ct(2.0)
+    K = xs.carm_K(PX)
+    T_pre_source = xs.view_pose(anatomy_centre(other), 0.0)
+    img = xs.detector_image(xs.raysum(xs.mu_volume(other), other.affine, K, PX, PX, T_pre_source, 1.0),
+                            np.random.default_rng(5))
+    claimed = xs.T_P_PRE_TRUE @ xs.view_pose(centre, 0.0)
+    res = register(vol, [XrayShot("01", img, K, claimed)], xs.T_P_PRE_TRUE, fast_cfg())
+    assert not res.accepted and res.shots[0].similarity < 0.8
+    assert any("similarity" in r for r in res.reasons), res.reasons
+
+
 def test_two_shots_whose_poses_disagree_are_refused(scene):
     """The inlet shot's T_P_source is 10 mm off sideways (a marker bumped between shots):
     no single T_P_Pre fits both, and registering each alone says which moves."""
