@@ -54,8 +54,7 @@ def main(argv=None) -> int:
     centre = anatomy_centre(vol, cfg.registration_xray.bone_threshold_hu)
     views = {"ap": xs.view_pose(centre, 0.0), "inlet": xs.view_pose(centre, 25.0)}
     t0 = time.perf_counter()
-    shots = [xs_shot for xs_shot in (XrayShot(n, img, K, T) for n, (img, K, T)
-                                     in xs.make_shots(vol, views, a.px, rng).items())]
+    shots = [XrayShot(n, img, K, T) for n, (img, K, T) in xs.make_shots(vol, views, a.px, rng).items()]
     print(f"# {a.ct} CT {vol.shape} at {a.voxel:g} mm; shots {a.px}² rendered independently "
           f"in {time.perf_counter() - t0:.0f} s; threads {cfg.threads.numba}", flush=True)
     pts = target_points(centre)

@@ -15,8 +15,8 @@ Public API (import from here):
   the operator to accept or reject the result.
 """
 
-from engine.registration_xray.driver import (Progress, RegistrationCancelled, ShotResult,
-                                             XrayRegistrationResult, register_xray)
+from engine.registration_xray.driver import ShotResult, XrayRegistrationResult, register_xray
+from engine.registration_xray.search import Progress, RegistrationCancelled
 from engine.registration_xray.shots import XrayShot, read_shot_folder
 from engine.registration_xray.overlay import checkerboard, drr_for_shot, edge_overlay
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine.registration_xray.pose import in_plane_error_mm, target_points
+from engine.registration_xray.search import Cost, local_level, optimise_level
 
 
 def beam_spread_deg(shots) -> float:
@@ -33,8 +34,6 @@ def beam_spread_deg(shots) -> float:
 
 def trust_checks(run, cost, level, shots, x, sims, rng) -> tuple[list[str], list]:
     """(reasons to refuse, per-shot disagreement in mm or None), in the order above."""
-    from engine.registration_xray.driver import _Cost, optimise_level
-
     cfg = run.cfg
     reasons = []
     best = max(sims)
@@ -64,8 +63,8 @@ def trust_checks(run, cost, level, shots, x, sims, rng) -> tuple[list[str], list
     joint = float(np.mean(sims))
     for i, s in enumerate(shots):
         run.report(f"checking shot {s.name} against the others", joint, x, force=True)
-        solo = _Cost(run, [cost.levels[i]], [s], cost.step, None)
-        xs = optimise_level(run, solo, _local(level), x, rng, max_evals=cfg.check_evals)
+        solo = Cost(run, [cost.levels[i]], [s], cost.step, None)
+        xs = optimise_level(run, solo, local_level(level), x, rng, max_evals=cfg.check_evals)
         d = in_plane_error_mm(s.K, s.T_P_source, T, pose.T_P_Pre(xs), pts)
         disagreement[i] = d
         if d > cfg.max_disagreement_mm:
@@ -73,8 +72,3 @@ def trust_checks(run, cost, level, shots, x, sims, rng) -> tuple[list[str], list
                            f"{d:.1f} mm in its image (> {cfg.max_disagreement_mm:g} mm)")
     return reasons, disagreement
 
-
-def _local(level):
-    import dataclasses
-
-    return dataclasses.replace(level, optimiser="powell", sigma=min(level.sigma, 1.0))

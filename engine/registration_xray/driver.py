@@ -20,37 +20,15 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
 import numpy as np
-from scipy.optimize import minimize
 
-from engine.config import RegistrationXray, XrayRegLevel
+from engine.config import RegistrationXray
 from engine.ct.volume import Volume
 from engine.drr.projector import Projector
-from engine.drr.view import View
 from engine.geometry import GeometryError, RigidTransform
-from engine.registration_xray.cmaes import cmaes_minimize
+from engine.registration_xray.checks import trust_checks
 from engine.registration_xray.pose import CentredPose, anatomy_centre, target_error_mm, target_points
+from engine.registration_xray.search import Cost, Progress, Search, level_shots, optimise_level
 from engine.registration_xray.shots import XrayShot
-from engine.registration_xray.similarity import ShotLevel, line_integrals, make_level
-
-
-# an optimiser stops when its steps are this fraction of the level's pixel at the anatomy
-TOL_PIXELS = 0.05
-
-
-class RegistrationCancelled(Exception):
-    """``cancel()`` returned True; nothing was produced."""
-
-
-@dataclass(frozen=True)
-class Progress:
-    """Where a registration is: ``stage`` (one line for the operator), ``fraction`` of the
-    evaluation budget spent (0..1), the best ``similarity`` so far and its ``T_P_Pre``."""
-
-    stage: str
-    fraction: float
-    evaluations: int
-    similarity: float
-    T_P_Pre: RigidTransform
 
 
 @dataclass(frozen=True)
@@ -97,90 +75,6 @@ class XrayRegistrationResult:
                            for lv in self.levels]}
 
 
-def _level_shots(shots: Sequence[XrayShot], level: XrayRegLevel) -> list[ShotLevel]:
-    out = []
-    for s in shots:
-        L, valid = line_integrals(s.image, s.kind, s.mask)
-        try:
-            out.append(make_level(L, valid, s.K, level.size_px, level.blur_px, level.gradient_weight))
-        except GeometryError as exc:
-            raise GeometryError(f"shot {s.name}: {exc}") from None
-    return out
-
-
-class _Cost:
-    """-(mean similarity) of the shots at parameter vectors; counts, reports, cancels."""
-
-    def __init__(self, run: "_Run", level_shots: list[ShotLevel], shots, step_mm: float,
-                 stage: str | None):
-        """``stage`` None: a side search (the trust checks) that reports no progress of
-        its own, so the operator keeps seeing the joint result."""
-        self.run, self.levels, self.shots, self.step = run, level_shots, shots, step_mm
-        self.stage = stage
-        self.best = (np.inf, None)
-        # a level's pixel at the anatomy (mm): the scale of what this level can resolve
-        c = run.pose.centre_P
-        self.pixel_mm = float(np.mean([(s.T_P_source.inverse() @ c)[2] / np.sqrt(lv.K[0, 0] * lv.K[1, 1])
-                                       for lv, s in zip(level_shots, shots)]))
-
-    def per_shot(self, x) -> list[float]:
-        T_P_Pre = self.run.pose.T_P_Pre(x)
-        inv = T_P_Pre.inverse()
-        sims = []
-        for lv, s in zip(self.levels, self.shots):
-            view = View.create(lv.K, lv.width, lv.height, inv @ s.T_P_source)
-            sims.append(lv.similarity(self.run.projector.render(view, step_mm=self.step).raw))
-        return sims
-
-    def __call__(self, x) -> float:
-        self.run.tick()
-        f = -float(np.mean(self.per_shot(x)))
-        if f < self.best[0]:
-            self.best = (f, np.array(x, dtype=np.float64))
-        if self.stage is not None:
-            self.run.report(self.stage, -self.best[0], self.best[1])
-        return f
-
-
-class _Run:
-    def __init__(self, projector, pose, cfg, budget, progress, cancel, clock):
-        self.projector, self.pose, self.cfg = projector, pose, cfg
-        self.budget, self.progress, self.cancel, self.clock = budget, progress, cancel, clock
-        self.evals = 0
-        self._last_report = -np.inf
-
-    def tick(self) -> None:
-        if self.cancel is not None and self.cancel():
-            raise RegistrationCancelled("registration cancelled")
-        self.evals += 1
-
-    def report(self, stage: str, sim: float, x, force: bool = False) -> None:
-        if self.progress is None or x is None:
-            return
-        now = self.clock()
-        if force or now - self._last_report >= 0.1:
-            self._last_report = now
-            self.progress(Progress(stage, min(1.0, self.evals / self.budget), self.evals,
-                                   float(sim), self.pose.T_P_Pre(x)))
-
-
-def optimise_level(run: _Run, cost: _Cost, level: XrayRegLevel, x0: np.ndarray,
-                   rng: np.random.Generator, max_evals: int | None = None) -> np.ndarray:
-    """The best parameters found at one level from ``x0`` (within the search box)."""
-    cfg = run.cfg
-    bound = np.array([cfg.search_mm] * 3 + [cfg.search_deg] * 3)
-    max_evals = level.max_evals if max_evals is None else max_evals
-    if level.optimiser == "cmaes":
-        r = cmaes_minimize(cost, x0, level.sigma, lower=-bound, upper=bound, max_evals=max_evals,
-                           rng=rng, popsize=cfg.popsize, tol_x=TOL_PIXELS * cost.pixel_mm)
-        return r.x
-    n = x0.size
-    r = minimize(cost, x0, method="Powell", bounds=list(zip(-bound, bound)),
-                 options={"maxfev": max_evals, "xtol": TOL_PIXELS * cost.pixel_mm, "ftol": 1e-6,
-                          "direc": np.eye(n) * level.sigma})
-    return r.x if r.fun <= cost.best[0] else cost.best[1]
-
-
 def register_xray(volume: Volume, shots: Sequence[XrayShot], T_P_Pre_init: RigidTransform,
                   cfg: RegistrationXray = RegistrationXray(), *, threads: int = 2,
                   backend: str = "cpu", progress: Callable[[Progress], None] | None = None,
@@ -192,8 +86,6 @@ def register_xray(volume: Volume, shots: Sequence[XrayShot], T_P_Pre_init: Rigid
     blank image) and :class:`RegistrationCancelled`. A result that fails the trust checks
     is returned with ``accepted`` False and its reasons (never raised).
     """
-    from engine.registration_xray.checks import trust_checks
-
     if not shots:
         raise GeometryError("no shots to register with")
     t0 = clock()
@@ -204,12 +96,12 @@ def register_xray(volume: Volume, shots: Sequence[XrayShot], T_P_Pre_init: Rigid
     rng = np.random.default_rng(cfg.seed)
     with Projector(volume, backend=backend, threads=threads, mode="mono",
                    step_mm=cfg.levels[-1].step_mm, max_cached_layouts=2 * len(cfg.levels) + 2) as proj:
-        run = _Run(proj, pose, cfg, budget, progress, cancel, clock)
+        run = Search(proj, pose, cfg, budget, progress, cancel, clock)
         x = np.zeros(6)
         log = []
         for i, level in enumerate(cfg.levels):
             stage = f"level {i + 1}/{len(cfg.levels)}: {level.size_px} px, {level.optimiser}"
-            cost = _Cost(run, _level_shots(shots, level), shots, level.step_mm, stage)
+            cost = Cost(run, level_shots(shots, level), shots, level.step_mm, stage)
             x = optimise_level(run, cost, level, x, rng)
             log.append({"size_px": level.size_px, "evaluations": run.evals,
                         "similarity": -cost.best[0], "seconds": clock() - t0})

@@ -3,7 +3,6 @@ target and in-plane errors, similarity invariances, level intrinsics, REG.yaml, 
 
 import numpy as np
 import pytest
-import yaml
 
 from engine.config import load_config
 from engine.configschema import ConfigError
