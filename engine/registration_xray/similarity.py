@@ -62,10 +62,27 @@ def level_intrinsics(K, width: int, height: int, size_px: int) -> tuple[np.ndarr
     return out, w, h
 
 
+# Dot products by einsum, not BLAS: OpenBLAS runs long vector dots on its own threads,
+# which on two shared cores wait for each other far longer than the sum takes (measured:
+# 1.3 ms per 16k-element dot under load, against ~10 µs in one thread).
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.einsum("i,i->", a, b))
+
+
 def _unit(v: np.ndarray) -> np.ndarray | None:
     v = v - v.mean()
-    n = float(np.linalg.norm(v))
+    n = math.sqrt(_dot(v, v))
     return v / n if n > 1e-12 else None
+
+
+def _ncc(unit: np.ndarray, d: np.ndarray) -> float:
+    """NCC of a zero-mean unit vector and raw values ``d`` (``unit`` sums to 0, so
+    ``unit · (d - mean d) = unit · d``); 0 for a constant ``d``."""
+    ss, s = _dot(d, d), float(d.sum())
+    var = ss - s * s / d.size
+    if not var > 1e-12 * max(ss, 1e-300):
+        return 0.0
+    return _dot(unit, d) / math.sqrt(var)
 
 
 def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
@@ -94,25 +111,23 @@ class ShotLevel:
     _values: np.ndarray
     _gx: np.ndarray
     _gy: np.ndarray
+    _index: np.ndarray            # flat indices of the mask's pixels
 
     @property
     def pixels(self) -> int:
-        return int(self.mask.sum())
+        return int(self._index.size)
 
     def similarity(self, drr: np.ndarray) -> float:
         """``s`` of a DRR rendered at this level's ``K`` and size (raw line integrals)."""
         d = _blur(np.asarray(drr, dtype=np.float64), self.blur_px)
-        m = self.mask
+        idx = self._index
         ncc = gc = 0.0
         w = self.gradient_weight
         if w < 1.0:
-            v = _unit(d[m])
-            ncc = 0.0 if v is None else float(v @ self._values)
+            ncc = _ncc(self._values, d.ravel()[idx])
         if w > 0.0:
             gx, gy = _gradients(d)
-            ux, uy = _unit(gx[m]), _unit(gy[m])
-            gc = 0.5 * ((0.0 if ux is None else float(ux @ self._gx))
-                        + (0.0 if uy is None else float(uy @ self._gy)))
+            gc = 0.5 * (_ncc(self._gx, gx.ravel()[idx]) + _ncc(self._gy, gy.ravel()[idx]))
         return (1.0 - w) * ncc + w * gc
 
 
@@ -145,4 +160,5 @@ def make_level(L: np.ndarray, valid: np.ndarray, K, size_px: int, blur_px: float
         raise GeometryError("the shot is blank inside its field of view")
     img = img.astype(np.float32)
     img.setflags(write=False)
-    return ShotLevel(K2, w, h, img, mask, float(blur_px), float(gradient_weight), vals, ux, uy)
+    return ShotLevel(K2, w, h, img, mask, float(blur_px), float(gradient_weight), vals, ux, uy,
+                     np.flatnonzero(mask))
