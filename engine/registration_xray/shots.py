@@ -113,6 +113,8 @@ def _size(v, what: str, path: Path) -> int:
 def read_shot(png: Path, meta_path: Path) -> XrayShot:
     """One shot from its two files (see the module docstring for the checks)."""
     d = _read_meta(meta_path)
+    if d["T_P_source"] is None:
+        raise XRayImportError(meta_path, "T_P_source is null: the shot has no tracked pose")
     try:
         K = validate_intrinsics(d["K"], "K")
         T = RigidTransform.from_matrix(d["T_P_source"], "T_P_source", tol=RIGID_TOL)

@@ -159,8 +159,9 @@ def _edit_json(key, value):
     (_edit_json("width", 256), "image is 128x128 pixels but 02.json says 256x128"),
     (lambda s: (s / "02.json").write_text("{not json"), "not valid JSON"),
     (_edit_json("K", "big"), "K"),
+    (_edit_json("T_P_source", None), "no tracked pose"),
 ], ids=["png-without-json", "json-without-png", "non-rigid", "zero-focal", "size-mismatch",
-        "bad-json", "K-not-a-matrix"])
+        "bad-json", "K-not-a-matrix", "no-pose"])
 def test_bad_shots_are_one_line_exit_2(scene, tmp_path, edit, words):
     d = scene[0]
     shots = _bad_copy(scene, tmp_path, edit)
