@@ -32,9 +32,9 @@ def beam_spread_deg(shots) -> float:
     return best
 
 
-def trust_checks(run, cost, level, shots, x, sims, rng) -> tuple[list[str], list]:
+def trust_checks(search, cost, level, shots, x, sims, rng) -> tuple[list[str], list]:
     """(reasons to refuse, per-shot disagreement in mm or None), in the order above."""
-    cfg = run.cfg
+    cfg = search.cfg
     reasons = []
     best = max(sims)
     for s, v in zip(shots, sims):
@@ -57,14 +57,14 @@ def trust_checks(run, cost, level, shots, x, sims, rng) -> tuple[list[str], list
         reasons.append(f"{what}: the depth along the beam is not determined; add a shot >= 20° apart")
     if len(shots) < 2 or cfg.check_evals <= 0:
         return reasons, disagreement
-    pose = run.pose
+    pose = search.pose
     T = pose.T_P_Pre(x)
     pts = target_points(pose.centre_pre)
     joint = float(np.mean(sims))
     for i, s in enumerate(shots):
-        run.report(f"checking shot {s.name} against the others", joint, x, force=True)
-        solo = Cost(run, [cost.levels[i]], [s], cost.step, None)
-        xs = optimise_level(run, solo, local_level(level), x, rng, max_evals=cfg.check_evals)
+        search.report(f"checking shot {s.name} against the others", joint, x, force=True)
+        solo = Cost(search, [cost.levels[i]], [s], cost.step, None)
+        xs = optimise_level(search, solo, local_level(level), x, rng, max_evals=cfg.check_evals)
         d = in_plane_error_mm(s.K, s.T_P_source, T, pose.T_P_Pre(xs), pts)
         disagreement[i] = d
         if d > cfg.max_disagreement_mm:

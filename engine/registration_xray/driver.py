@@ -96,22 +96,22 @@ def register_xray(volume: Volume, shots: Sequence[XrayShot], T_P_Pre_init: Rigid
     rng = np.random.default_rng(cfg.seed)
     with Projector(volume, backend=backend, threads=threads, mode="mono",
                    step_mm=cfg.levels[-1].step_mm, max_cached_layouts=2 * len(cfg.levels) + 2) as proj:
-        run = Search(proj, pose, cfg, budget, progress, cancel, clock)
+        search = Search(proj, pose, cfg, budget, progress, cancel, clock)
         x = np.zeros(6)
         log = []
         for i, level in enumerate(cfg.levels):
             stage = f"level {i + 1}/{len(cfg.levels)}: {level.size_px} px, {level.optimiser}"
-            cost = Cost(run, level_shots(shots, level), shots, level.step_mm, stage)
-            x = optimise_level(run, cost, level, x, rng)
-            log.append({"size_px": level.size_px, "evaluations": run.evals,
+            cost = Cost(search, level_shots(shots, level), shots, level.step_mm, stage)
+            x = optimise_level(search, cost, level, x, rng)
+            log.append({"size_px": level.size_px, "evaluations": search.evals,
                         "similarity": -cost.best[0], "seconds": clock() - t0})
         final = cost
         sims = final.per_shot(x)
-        run.report("checking the result", float(np.mean(sims)), x, force=True)
-        reasons, disagreement = trust_checks(run, final, cfg.levels[-1], shots, x, sims, rng)
+        search.report("checking the result", float(np.mean(sims)), x, force=True)
+        reasons, disagreement = trust_checks(search, final, cfg.levels[-1], shots, x, sims, rng)
     T = pose.T_P_Pre(x)
     pts = target_points(centre)
     results = tuple(ShotResult(s.name, float(v), d) for s, v, d in zip(shots, sims, disagreement))
     return XrayRegistrationResult(T, T_P_Pre_init, float(np.mean(sims)), results, clock() - t0,
-                                  run.evals, not reasons, tuple(reasons),
+                                  search.evals, not reasons, tuple(reasons),
                                   target_error_mm(T, T_P_Pre_init, pts), centre, tuple(log))

@@ -8,6 +8,7 @@ search single shots with the same cost). One thread: the caller's.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -55,41 +56,40 @@ def level_shots(shots: Sequence, level: XrayRegLevel) -> list[ShotLevel]:
 class Cost:
     """-(mean similarity) of the shots at parameter vectors; counts, reports, cancels."""
 
-    def __init__(self, run: "Search", level_shots: list[ShotLevel], shots, step_mm: float,
+    def __init__(self, search: Search, level_shots: list[ShotLevel], shots, step_mm: float,
                  stage: str | None):
         """``stage`` None: a side search (the trust checks) that reports no progress of
         its own, so the operator keeps seeing the joint result."""
-        self.run, self.levels, self.shots, self.step = run, level_shots, shots, step_mm
+        self.search, self.levels, self.shots, self.step = search, level_shots, shots, step_mm
         self.stage = stage
         self.best = (np.inf, None)
         # a level's pixel at the anatomy (mm): the scale of what this level can resolve
-        c = run.pose.centre_P
-        self.pixel_mm = float(np.mean([(s.T_P_source.inverse() @ c)[2] / np.sqrt(lv.K[0, 0] * lv.K[1, 1])
+        c = search.pose.centre_P
+        self.pixel_mm = float(np.mean([(s.T_P_source.inverse() @ c)[2] / math.sqrt(lv.K[0, 0] * lv.K[1, 1])
                                        for lv, s in zip(level_shots, shots)]))
 
     def per_shot(self, x) -> list[float]:
-        T_P_Pre = self.run.pose.T_P_Pre(x)
+        T_P_Pre = self.search.pose.T_P_Pre(x)
         inv = T_P_Pre.inverse()
         sims = []
         for lv, s in zip(self.levels, self.shots):
             view = View.create(lv.K, lv.width, lv.height, inv @ s.T_P_source)
-            sims.append(lv.similarity(self.run.projector.render(view, step_mm=self.step).raw))
+            sims.append(lv.similarity(self.search.projector.render(view, step_mm=self.step).raw))
         return sims
 
     def __call__(self, x) -> float:
-        self.run.tick()
+        self.search.tick()
         f = -float(np.mean(self.per_shot(x)))
         if f < self.best[0]:
             self.best = (f, np.array(x, dtype=np.float64))
         if self.stage is not None:
-            self.run.report(self.stage, -self.best[0], self.best[1])
+            self.search.report(self.stage, -self.best[0], self.best[1])
         return f
 
 
 class Search:
     """The state of one registration: projector, pose parameters, config, evaluation
     count against the budget, progress throttle (10 Hz) and cancel flag."""
-
 
     def __init__(self, projector, pose, cfg, budget, progress, cancel, clock):
         self.projector, self.pose, self.cfg = projector, pose, cfg
@@ -112,10 +112,10 @@ class Search:
                                    float(sim), self.pose.T_P_Pre(x)))
 
 
-def optimise_level(run: Search, cost: Cost, level: XrayRegLevel, x0: np.ndarray,
+def optimise_level(search: Search, cost: Cost, level: XrayRegLevel, x0: np.ndarray,
                    rng: np.random.Generator, max_evals: int | None = None) -> np.ndarray:
     """The best parameters found at one level from ``x0`` (within the search box)."""
-    cfg = run.cfg
+    cfg = search.cfg
     bound = np.array([cfg.search_mm] * 3 + [cfg.search_deg] * 3)
     max_evals = level.max_evals if max_evals is None else max_evals
     if level.optimiser == "cmaes":
@@ -127,8 +127,6 @@ def optimise_level(run: Search, cost: Cost, level: XrayRegLevel, x0: np.ndarray,
                  options={"maxfev": max_evals, "xtol": TOL_PIXELS * cost.pixel_mm, "ftol": 1e-6,
                           "direc": np.eye(n) * level.sigma})
     return r.x if r.fun <= cost.best[0] else cost.best[1]
-
-
 
 
 def local_level(level: XrayRegLevel) -> XrayRegLevel:
