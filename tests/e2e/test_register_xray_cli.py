@@ -78,8 +78,8 @@ def schema_errors(value, schema, path="$"):
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    """A 2 mm phantom CT, an AP and an inlet shot (128 px, independent ray-sum), a start
-    8 mm (mean target error) off, and the fast config."""
+    """A 2 mm phantom CT, an AP (16-bit) and an inlet (8-bit) shot (128 px, independent
+    ray-sum), a start 8 mm (mean target error) off, and the fast config."""
     from engine.ct.io import save_nifti
     from engine.registration_xray.pose import anatomy_centre
 
@@ -90,6 +90,8 @@ def scene(tmp_path_factory):
     rng = np.random.default_rng(11)
     views = {"01": xs.view_pose(centre, 0.0), "02": xs.view_pose(centre, 25.0)}
     for name, (img, K, T) in xs.make_shots(vol, views, 128, rng, step_mm=1.0).items():
+        if name == "02":        # the contract allows 8-bit shots too: quantise one of them
+            img = np.where(img > 0, np.round(img * (254.0 / img.max())) + 1, 0).astype(np.uint8)
         xs.write_shot(d / "shots", name, img, K, T)
     xs.write_reg(d / "init.yaml", xs.start_with_error(xs.T_P_PRE_TRUE, centre, 8.0, rng))
     (d / "fast.yaml").write_text(FAST_CONFIG)
