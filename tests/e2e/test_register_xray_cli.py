@@ -32,11 +32,15 @@ def run(*args, config=None):
     return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=180)
 
 
-def one_error_line(r):
-    lines = r.stderr.strip().splitlines()
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+def error_line(returncode, stderr):
+    lines = stderr.strip().splitlines()
+    assert returncode == 2, (returncode, stderr)
+    assert len(lines) == 1 and lines[0].startswith("error: "), stderr
     return lines[0]
+
+
+def one_error_line(r):
+    return error_line(r.returncode, r.stderr)
 
 
 def schema_errors(value, schema, path="$"):
@@ -164,12 +168,17 @@ def _edit_json(key, value):
     (_edit_json("T_P_source", None), "no tracked pose"),
 ], ids=["png-without-json", "json-without-png", "non-rigid", "zero-focal", "size-mismatch",
         "bad-json", "K-not-a-matrix", "no-pose"])
-def test_bad_shots_are_one_line_exit_2(scene, tmp_path, edit, words):
+def test_bad_shots_are_one_line_exit_2(scene, tmp_path, capsys, edit, words):
+    """In this process (main.main, as the interpreter would call it): eight starts of a
+    Python process would take longer than the checks themselves."""
+    import main
+
     d = scene[0]
     shots = _bad_copy(scene, tmp_path, edit)
     out = tmp_path / "reg.yaml"
-    line = one_error_line(run("register-xray", "--ct", d / "ct.nii.gz", "--shots", shots,
-                              "--init", d / "init.yaml", "--out", out))
+    rc = main.main(["register-xray", "--ct", str(d / "ct.nii.gz"), "--shots", str(shots),
+                    "--init", str(d / "init.yaml"), "--out", str(out)])
+    line = error_line(rc, capsys.readouterr().err)
     assert words in line, line
     assert not out.exists()
 
