@@ -32,6 +32,7 @@ COMMANDS = {
     "calibrate-carm": ("engine.cli.calibrate_carm_cmd", "C-arm source calibration (T_C_Source) from X-rays of a tracked sphere phantom"),
     "calibrate-pivot": ("engine.cli.calibrate_pivot_cmd", "cannula tip (pivot) and axis (spin) calibration from tracked poses"),
     "register-markers": ("engine.cli.register_markers_cmd", "CT-to-patient registration from the reference frame's spheres in the CT"),
+    "register-xray": ("engine.cli.register_xray_cmd", "register the CT to the patient marker from X-rays (2D/3D)"),
 }
 
 

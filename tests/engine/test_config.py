@@ -84,6 +84,12 @@ def write(tmp_path, text, name="c.yaml"):
     ("guidance: {tolerance_deg: 0}", "guidance.tolerance_deg", ">= 0.01"),
     ("guidance: {superior_pre: [0, 1, 0]}", "guidance.superior_pre", "perpendicular"),
     ("guidance: {posterior_pre: [0, 0, 0]}", "guidance.posterior_pre", "non-zero"),
+    ("registration_xray: {levels: []}", "registration_xray.levels", "at least one"),
+    ("registration_xray: {levels: [{optimiser: cma}]}", "registration_xray.levels[0].optimiser",
+     "did you mean 'cmaes'"),
+    ("registration_xray: {levels: [{size_px: 8}]}", "registration_xray.levels[0].size_px", ">= 16"),
+    ("registration_xray: {min_similarity: 1.5}", "registration_xray.min_similarity", "<= 1"),
+    ("registration_xray: {seed: -1}", "registration_xray.seed", ">= 0"),
 ])
 def test_bad_values_name_file_key_and_problem(tmp_path, text, key, words):
     p = write(tmp_path, text)
@@ -93,6 +99,12 @@ def test_bad_values_name_file_key_and_problem(tmp_path, text, key, words):
     assert err.key == key
     assert words in err.message
     assert str(p) in str(err) and "\n" not in str(err)
+
+
+def test_default_yaml_states_the_registration_xray_defaults():
+    """config/default.yaml spells out every registration_xray setting; they must be the
+    typed defaults, so a config without the section behaves as the demo does."""
+    assert load_config(DEFAULT).registration_xray == Config().registration_xray
 
 
 def test_missing_required_key_in_list_item(tmp_path):
