@@ -86,8 +86,12 @@ class MainWindow(QMainWindow):
         lv.addWidget(self.guidance)
         lv.addWidget(self.assessment)
         lv.addWidget(self.summary, 1)
-        self.left = left
-        body.addWidget(left)
+        self.left = QScrollArea()            # never taller than the screen: scrolls on a small one
+        self.left.setWidget(left)
+        self.left.setWidgetResizable(True)
+        self.left.setFrameShape(QScrollArea.Shape.NoFrame)
+        self.left.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        body.addWidget(self.left)
         self.drr_panel = ImagePanel("Live DRR")
         self.pending_panel = ImagePanel("Pending shot")
         self.shot_panels = {}

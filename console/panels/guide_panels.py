@@ -32,8 +32,8 @@ class _Box(QWidget):
 
     def set_scale(self, scale: float) -> None:
         self.scale = scale
-        self.setStyleSheet(f"QLabel#readout-title {{ font-size: {int(round(24 * scale))}px; font-weight: 800; }}"
-                           f"QLabel {{ font-size: {int(round(24 * scale))}px; }}")
+        self.setStyleSheet(f"QLabel#readout-title {{ font-size: {int(round(22 * scale))}px; font-weight: 800; }}"
+                           f"QLabel {{ font-size: {int(round(22 * scale))}px; }}")
 
 
 class GuidancePanel(_Box):

@@ -115,7 +115,7 @@ class WorkflowBar(QWidget):
             lab = self.step_labels[key]
             lab.setText(f"{name}   ·   {n} shot{'s' if n != 1 else ''}" if key != "drill" else name)
             current = key == step
-            style = _STEP_STYLE.format(font=int(round(24 * self._scale)), pad=int(round(8 * self._scale)),
+            style = _STEP_STYLE.format(font=int(round(21 * self._scale)), pad=int(round(5 * self._scale)),
                                        bg="#2456b8" if current else "#1b1f24",
                                        fg="#ffffff" if current else "#9aa0a6",
                                        border="#6d9cff" if current else "#2a2e33")
