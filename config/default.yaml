@@ -78,12 +78,14 @@ ct:
                             # engine/ct/plausibility.py); NaN, bad geometry, truncation: always refused
 
 registration:               # the patient marker was on the phantom during the CT (as in the paper's study)
+  state: markers            # markers: register-markers on the CT's reference frame when the CT loads
+                            # (FRE per sphere in the session); known: T_P_Pre below; unknown
+  marker_file: null         # the frame's MARKER.json; null: the demo's built-in frame (marker_ct.py)
   # file: REG.yaml                  # from register-markers: replaces state and T_P_Pre
-  state: known
-  T_P_Pre:
-    - [1.0, 0.0, 0.0, 0.0]
-    - [0.0, 1.0, 0.0, -150.0]
-    - [0.0, 0.0, 1.0, -60.0]
+  T_P_Pre:                  # used with state known: where the demo phantom's frame is (what markers finds)
+    - [0.0, 1.0, 0.0, -135.0]
+    - [1.0, 0.0, 0.0, -58.0]
+    - [0.0, 0.0, -1.0, 46.0]
     - [0.0, 0.0, 0.0, 1.0]
 
 drr:

@@ -259,15 +259,22 @@ class CTConfig:
 
 @dataclass(frozen=True)
 class Registration:
-    """CT-to-patient-marker registration ``T_P_Pre`` and whether it is known."""
+    """CT-to-patient-marker registration ``T_P_Pre``: ``known`` (``T_P_Pre`` or ``file``),
+    ``unknown`` (made at run time), or ``markers``: found when the CT is loaded from the
+    patient reference frame's spheres in it (``register-markers``; ``marker_file`` is its
+    MARKER.json, relative to the config, or none for the demo's built-in frame,
+    ``engine/calibration/marker_ct.py``). Under ``markers`` an inline ``T_P_Pre`` is unused."""
 
-    state: Literal["known", "unknown"] = "known"
+    state: Literal["known", "unknown", "markers"] = "known"
     T_P_Pre: Optional[Mat4] = None
     file: Optional[str] = None                # REG.yaml (register-markers): replaces state and T_P_Pre
+    marker_file: Optional[str] = None         # MARKER.json for state markers (none: the built-in frame)
 
     def validate(self) -> str | None:
         if self.state == "known" and self.T_P_Pre is None and not self.file:
             return "T_P_Pre: required when state is 'known'"
+        if self.marker_file and self.state != "markers":
+            return "marker_file: only used with state 'markers'"
         return None
 
 
@@ -408,6 +415,9 @@ def _check_input_files(cfg: Config, file) -> None:
     """Inputs the config names must exist now (outputs and watched folders may not yet)."""
     if cfg.ct.path != "phantom" and not cfg.resolve(cfg.ct.path).exists():
         raise ConfigError(file, "ct.path", f"not found: {cfg.resolve(cfg.ct.path)}")
+    mf = cfg.registration.marker_file
+    if mf and not cfg.resolve(mf).is_file():
+        raise ConfigError(file, "registration.marker_file", f"not found: {cfg.resolve(mf)}")
     src = cfg.tracking.source
     if src.startswith("replay:") and not cfg.resolve(src[len("replay:"):]).is_file():
         raise ConfigError(file, "tracking.source", f"recording not found: "

@@ -137,6 +137,21 @@ def rotation_about(axis, angle_deg: float) -> np.ndarray:
     return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * (k @ k)
 
 
+def rotation_between(a, b) -> np.ndarray:
+    """The smallest rotation taking direction ``a`` to direction ``b`` (for opposite ones: a
+    half turn about an axis perpendicular to ``a``)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(a @ b)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return rotation_about(perp, 180.0)
+    return rotation_about(axis, float(np.degrees(np.arctan2(s, c))))
+
+
 def look_at(eye, target, up_hint) -> RigidTransform:
     """Pose of a camera/source frame in the parent frame: origin at ``eye``, +z toward
     ``target``, +y (image rows, down) as close as possible to ``up_hint``'s negation.

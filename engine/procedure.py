@@ -170,6 +170,8 @@ class Procedure:
             self._answer(arg or {})
         elif action == "export_report":
             self._export(arg)
+        elif action == "_calibration":
+            self._use_calibration(arg)
         else:
             try:
                 self.session.do(action, arg)
@@ -197,6 +199,19 @@ class Procedure:
             self.session.note_registration(T, info.method, json_safe(dict(info.details)))
         inv = info.T_P_Pre.inverse().matrix if info.T_P_Pre is not None else None
         self._publish(RegistrationEvent(self.clock(), info.known, ro(T), info.method, info.details, ro(inv)))
+        if not info.known and info.details.get("error"):
+            self._publish(MessageEvent(self.clock(), "error", f"not registered: {info.details['error']}"))
+
+    def _use_calibration(self, arg: dict) -> None:
+        """A calibration now in use (``Stack.apply_calibration``): shot poses and overlays use
+        ``arg["cfg"]`` from the next exposure on, and the session journals it."""
+        from engine.kinematics import Tool
+
+        cfg = arg["cfg"]
+        self.cfg = self.live.cfg = cfg
+        self.live.tool = Tool(cfg.tool.tip_mm, cfg.tool.n_tool)
+        self.session.note_calibration(arg["section"], arg["method"], arg["values"], arg["record"], arg["sha256"])
+        self._publish(MessageEvent(self.clock(), "info", f"{arg['section']} calibration in use ({arg['method']})"))
 
     # -- capture and its questions -------------------------------------------------------
     def _capture(self, meta: dict) -> None:
@@ -204,7 +219,8 @@ class Procedure:
             self._publish(MessageEvent(self.clock(), "warn",
                                        f"exposures come from the C-arm ({self.xray.name}); take the X-ray there"))
             return
-        question = self._question_before_capture(meta)
+        calibration = meta.get("purpose") == "calibration"     # side-less: nothing to ask
+        question = None if calibration else self._question_before_capture(meta)
         if question is not None:
             self._confirm = question
             self._publish_state()
@@ -260,7 +276,9 @@ class Procedure:
     def _record(self, img) -> None:
         from engine.session import SessionWriteError
 
-        poses = shot_poses(self.states, img.t_exposure, self.cfg)
+        purpose = "calibration" if img.meta.get("purpose") == "calibration" else None
+        m = self.cfg.markers
+        poses = shot_poses(self.states, img.t_exposure, self.cfg, (m.tool, m.calibration) if purpose else None)
         warnings = list(img.warnings)
         if img.meta.get("patient"):
             w = self.session.check_patient(img.meta["patient"])
@@ -276,7 +294,7 @@ class Procedure:
                 img.image, img.K, poses.T_P_source, tracker,
                 flags={"moved": poses.moved, "stale": poses.stale},
                 timestamps={"exposure": img.t_exposure, "utc": time.time()},
-                exposure_s=img.exposure_s,
+                exposure_s=img.exposure_s, purpose=purpose,
                 source_meta=json_safe({**{k: v for k, v in img.meta.items() if k != "patient"},
                                        "warnings": warnings}))
         except SessionWriteError as exc:
@@ -286,7 +304,7 @@ class Procedure:
         ev = self._shot_event(rec.shot_id, rec.tag, img.image, img.K, poses.T_P_source, poses.overlay_ok,
                               poses.reasons, img.t_exposure, img.meta.get("fov_circle_px"), tuple(warnings))
         self._publish(ev)
-        if poses.reasons:
+        if poses.reasons and purpose is None:       # a calibration shot carries no overlay
             self._publish(MessageEvent(self.clock(), "warn", "shot flagged, no overlay: " + "; ".join(poses.reasons)))
         for w in warnings:
             self._publish(MessageEvent(self.clock(), "warn", f"shot {rec.shot_id}: {w}"))

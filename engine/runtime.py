@@ -126,6 +126,15 @@ class Engine:
         """Set (or clear, None) the CT-to-patient-marker registration (on its owner)."""
         self.registration.set(T_P_Pre, method)
 
+    def set_calibration(self, T_C_Source: RigidTransform | None = None, tool: kin.Tool | None = None) -> None:
+        """Use a new ``T_C_Source`` and/or cannula calibration from the next tracking step on
+        (the preview starts afresh). Any thread."""
+        if T_C_Source is not None:
+            self.T_C_Source = T_C_Source
+        if tool is not None:
+            self.tool = tool
+        self._reset = True
+
     def _on_registration(self, info) -> None:
         self._reset = True          # the engine thread starts the preview afresh
 

@@ -71,6 +71,39 @@ class Stack:
             raise
         self._started = True
 
+    def apply_calibration(self, section: str, values: dict, record: dict) -> Config:
+        """Put a set-up measurement in use while running (a wizard's accepted result, the
+        autopilot's lab step): ``section`` "carm" with ``{"T_C_Source": RigidTransform}`` or
+        "tool" with ``{"tip_mm": xyz[, "n_tool": xyz]}``; ``record`` its facts (``method``
+        and the errors). The engine (preview, tool), the procedure (each later shot's poses,
+        the overlays) and ``stack.cfg`` use it from now on and the session journals values,
+        record and their SHA-256. The simulated OR is not changed: a calibration changes what
+        the console believes, not the device. Returns the new config. Any thread."""
+        import dataclasses
+        import hashlib
+        import json
+
+        from engine.calibration.files import plain
+        from engine.kinematics import Tool
+
+        if section == "carm" and set(values) == {"T_C_Source"}:
+            T = values["T_C_Source"]
+            cfg = dataclasses.replace(self.cfg, carm=dataclasses.replace(self.cfg.carm, T_C_Source=T))
+            self.engine.set_calibration(T_C_Source=T)
+        elif section == "tool" and {"tip_mm"} <= set(values) <= {"tip_mm", "n_tool"}:
+            tool = {k: tuple(float(x) for x in v) for k, v in values.items()}
+            cfg = dataclasses.replace(self.cfg, tool=dataclasses.replace(self.cfg.tool, **tool))
+            self.engine.set_calibration(tool=Tool(cfg.tool.tip_mm, cfg.tool.n_tool))
+        else:
+            raise ValueError(f"apply_calibration: {section!r} with {sorted(values)} is not a carm "
+                             f"{{T_C_Source}} or tool {{tip_mm[, n_tool]}} calibration")
+        facts = {"values": plain(values), "record": plain(dict(record))}
+        sha = hashlib.sha256(json.dumps({section: facts}, sort_keys=True).encode()).hexdigest()
+        self.cfg = cfg
+        self.procedure.do("_calibration", {"cfg": cfg, "section": section, "method": str(record.get("method", "")),
+                                           **facts, "sha256": sha})
+        return cfg
+
     def stop(self) -> None:
         if not self._started:
             return
@@ -107,15 +140,30 @@ def make_preview_renderer(projector, cfg: Config, lock: threading.Lock) -> Calla
     return render
 
 
-def initial_registration(cfg: Config, session, clock) -> CurrentRegistration:
-    """The config's registration, or for a resumed session the last one it recorded."""
+def initial_registration(cfg: Config, session, clock, ct: Optional[LoadedCT] = None) -> CurrentRegistration:
+    """The config's registration, or for a resumed session the last one it recorded; with
+    ``registration.state: markers`` the one found in the CT's reference frame
+    (``ct.registration``, or made now when the CT came without one), *set* on the owner so
+    the procedure journals it with its facts (FRE, the marker's hash; or why it failed)."""
     reg = CurrentRegistration.from_config(cfg, clock)
     last = session.registrations[-1] if getattr(session, "registrations", None) else None
     if last is not None:
         T = last.get("T_P_Pre")
         return CurrentRegistration(RigidTransform(np.asarray(T, float)) if T is not None else None,
                                    f"{last.get('method', 'session')} (resumed)", clock)
+    if cfg.registration.state == "markers" and ct is not None:
+        from engine.marker_registration import register_loaded_ct
+
+        found = ct.registration or register_loaded_ct(cfg, ct.volume)
+        reg.set(found.T_P_Pre, found.method, found.details)
     return reg
+
+
+def simulated_patient_marker(ct: Optional[LoadedCT]) -> Optional[RigidTransform]:
+    """The simulated OR's true ``T_P_Pre``: where the CT shows the reference frame, for a CT
+    that says so (the built-in phantom's ``meta["reference_frame"]``); else None (the config's)."""
+    frame = (ct.volume.meta or {}).get("reference_frame") if ct is not None else None
+    return RigidTransform(np.asarray(frame["T_Pre_P"], float)).inverse() if frame else None
 
 
 def _shared_clock_offset(cfg: Config, tracking):
@@ -156,9 +204,10 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     projector = Projector(vol, backend=cfg.drr.backend, threads=cfg.threads.numba, mode=cfg.drr.mode,
                           step_mm=cfg.drr.step_mm, kvp=cfg.drr.kvp)
     lock = threading.Lock()
-    tracking = open_source(None, cfg, clock=clock, ct_center_pre=vol.center_lps())
+    tracking = open_source(None, cfg, clock=clock, ct_center_pre=vol.center_lps(),
+                           T_P_Pre_true=simulated_patient_marker(ct))
     sim = SimControl(tracking, ct.plans) if cfg.tracking.source == "sim" else None
-    registration = initial_registration(cfg, session, clock)
+    registration = initial_registration(cfg, session, clock, ct)
     engine = Engine.from_config(cfg, tracking, renderer=make_preview_renderer(projector, cfg, lock),
                                 clock=clock, registration=registration)
     shot_render = None

@@ -1,7 +1,7 @@
 """The headless autopilot run: a whole simulated procedure on the engine alone, its files.
 
 :func:`run_headless` checks that the config describes the simulated OR (``tracking.source``
-and ``xray.source`` ``sim``, registration known, a CT with S2AI plans: the built-in phantom),
+and ``xray.source`` ``sim``, registration known or from the CT's markers, a CT with S2AI plans: the built-in phantom),
 builds the stack on a :class:`~engine.autopilot.headless.ManualClock` with its session in
 ``OUT/session``, runs :class:`~engine.autopilot.script.ProcedureScript` for the sides asked,
 stops the stack (closing the session) and writes ``OUT/report.json`` (``report/1``, from the
@@ -46,8 +46,8 @@ def check_config(cfg: Config) -> None:
         raise AutopilotSetupError(f"autopilot needs tracking.source 'sim', not {cfg.tracking.source!r}")
     if cfg.xray.source != "sim":
         raise AutopilotSetupError(f"autopilot needs xray.source 'sim', not {cfg.xray.source!r}")
-    if cfg.registration.state != "known":
-        raise AutopilotSetupError("autopilot needs a known registration (registration.state: known)")
+    if cfg.registration.state == "unknown":
+        raise AutopilotSetupError("autopilot needs a registration: registration.state known or markers")
 
 
 def check_out(out: Path) -> Path:

@@ -12,6 +12,10 @@
    (RMS < 15 % of the radius) and they cover the sphere (few rays lost to attachments).
 3. The centre is that sub-voxel fit's (robust to a rod attached to the sphere).
 
+Step 1 runs on a copy block-averaged to about ``search_voxel_mm`` when the CT's voxels are
+finer (its distance transform dominates the cost: 8 s on a 1 mm pelvis CT, 1 s at 2 mm);
+step 2 always measures on the original voxels, so the centres keep its resolution.
+
 Returns the spheres and one line per chunky object that was not one (why). LPS mm. Any thread.
 """
 
@@ -101,12 +105,33 @@ def measure_sphere(volume, centre_mm, radius_mm: float):
     return c, r, rms, float(keep.sum()) / len(dirs), inside - outside
 
 
+def _coarse(volume, voxel_mm: float):
+    """``volume`` block-averaged (integer factors per axis) to voxels of about ``voxel_mm``
+    (itself when already that coarse)."""
+    from engine.ct.volume import Volume
+
+    f = np.maximum(1, np.floor(voxel_mm / volume.spacing + 1e-6).astype(int))
+    if np.all(f == 1):
+        return volume
+    n = (np.array(volume.shape) // f) * f
+    hu = np.asarray(volume.hu)[: n[0], : n[1], : n[2]].astype(np.float32)
+    hu = hu.reshape(n[0] // f[0], f[0], n[1] // f[1], f[1], n[2] // f[2], f[2]).mean(axis=(1, 3, 5))
+    aff = np.array(volume.affine, dtype=np.float64)
+    aff[:3, 3] = aff[:3, :3] @ ((f - 1) / 2.0) + aff[:3, 3]      # block centre
+    aff[:3, :3] = aff[:3, :3] * f
+    return Volume(hu, aff, {})
+
+
 def find_spheres(volume, diameter_mm: float, *, threshold_hu: float = 1000.0,
-                 size_tol: float = 0.15, max_candidates: int = 200) -> SphereSearch:
-    """Spheres of ``diameter_mm`` in ``volume`` (engine.ct.Volume); see the module docstring."""
+                 size_tol: float = 0.15, max_candidates: int = 200,
+                 search_voxel_mm: float = 2.0) -> SphereSearch:
+    """Spheres of ``diameter_mm`` in ``volume`` (engine.ct.Volume); see the module docstring.
+    ``search_voxel_mm``: the candidates' search grid (0: the CT's own)."""
     from scipy import ndimage as ndi
 
     r = diameter_mm / 2.0
+    full = volume
+    volume = _coarse(volume, min(float(search_voxel_mm), 0.5 * r)) if search_voxel_mm > 0 else volume
     mask = np.asarray(volume.hu) >= threshold_hu
     if not mask.any():
         return SphereSearch((), (), threshold_hu)
@@ -121,8 +146,9 @@ def find_spheres(volume, diameter_mm: float, *, threshold_hu: float = 1000.0,
     sizes = ndi.sum_labels(core, labels, index=np.arange(1, n + 1)) if n else np.zeros(0)
     order = np.argsort(-sizes)[:max_candidates]
     cores = ndi.find_objects(labels)
-    # a ball of radius r has a core ball of r/2; allow for partial volume and noise
-    core_max = 3.0 * (4.0 / 3.0) * np.pi * (0.5 * r) ** 3
+    # a ball of radius r has a core ball of r/2; allow for partial volume and noise, and for
+    # coarse voxels (a voxel's centre decides for all of it: the core grows by half a voxel)
+    core_max = 3.0 * (4.0 / 3.0) * np.pi * (0.5 * r + max(0.0, 0.5 * float(volume.spacing.max()) - 0.5)) ** 3
     for k in order:
         sl = cores[k]
         idx = np.argwhere(labels[sl] == k + 1) + [s.start for s in sl]
@@ -139,7 +165,7 @@ def find_spheres(volume, diameter_mm: float, *, threshold_hu: float = 1000.0,
             if length > 1.5 * r + 2.0 * float(volume.spacing.max()):
                 rejected.append(f"object at {where} mm is elongated ({length + r:.0f} mm long): a rod?")
                 continue
-        m = measure_sphere(volume, centre, r)
+        m = measure_sphere(full, centre, r)
         if m is None:
             rejected.append(f"object at {where} mm has no sphere surface")
             continue

@@ -110,16 +110,16 @@ def base_record(method: str, **facts) -> dict:
     return {"date_utc": utc_now(), "method": method, "software_version": software_version(), **facts}
 
 
-def _plain(v):
+def plain(v):
     """YAML-safe plain types (numpy and transforms made lists and floats)."""
     if isinstance(v, RigidTransform):
         return [[float(x) for x in row] for row in v.matrix]
     if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
+        return plain(v.tolist())
     if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
+        return [plain(x) for x in v]
     if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
+        return {str(k): plain(x) for k, x in v.items()}
     if isinstance(v, (np.floating, float)):
         return float(v)
     if isinstance(v, (np.integer,)):
@@ -131,8 +131,8 @@ def write_calibration_file(path, section: str, values: dict, record: dict, *, wh
                            command: str) -> Path:
     """Write ``{section: {**values, record}}`` atomically, after checking it reads back."""
     p = Path(path)
-    body = {**_plain(values), "record": _plain(record)}
-    parse_section(dict(_plain(values)), SECTIONS[section], section, p)        # never write a bad file
+    body = {**plain(values), "record": plain(record)}
+    parse_section(dict(plain(values)), SECTIONS[section], section, p)        # never write a bad file
     key = {"carm": "carm.calibration_file", "tool": "tool.calibration_file",
            "registration": "registration.file"}[section]
     text = HEADER.format(what=what, command=command, key=key, name=p.name)

@@ -12,8 +12,9 @@ radio-opaque ceramic-filled polymer at +2500 HU; the star and posts PEEK / carbo
 asymmetric (pairwise distances 50-88 mm, every one different by >= 4.9 mm), P's origin at
 sphere 0 and its x axis the star's normal (toward the tracker). :func:`add_reference_frame`
 draws it, partial-volume correct (supersampled), into a copy of a Volume at any pose
-``T_Pre_P``; :func:`default_frame_pose` puts it above the left iliac crest of the built-in
-phantom (the phantom's field of view must reach y = 145 mm to hold it). Any thread.
+``T_Pre_P``; :func:`default_frame_pose` puts it above the left iliac crest (the tests' and
+the bench's CTs; the built-in phantom carries it at ``engine.ct.phantom.REFERENCE_FRAME_POSE``,
+placed out of the way of its standard views). Any thread.
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ PIN_LENGTH_MM = 125.0
 
 
 def default_frame_pose() -> RigidTransform:
-    """``T_Pre_P`` for the built-in phantom: the star 135 mm posterior (prone: up, toward the
-    tracker), facing posterior, spheres spread left-right above the left iliac crest; the pin
-    runs anterior from the star's hub into the crest near (63, 10, 72) LPS."""
+    """A ``T_Pre_P`` above the left iliac crest (test and bench CTs): the star 135 mm posterior
+    (prone: up, toward the tracker), facing posterior, spheres spread left-right; the pin runs
+    anterior from the star's hub toward (63, 10, 72) LPS."""
     R = np.column_stack([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])   # P's x, y, z in LPS
     return RigidTransform.from_rt(R, [21.0, 135.0, 68.0])
 
@@ -61,7 +62,11 @@ def _paint(hu, affine_inv, affine, lo_mm, hi_mm, inside, value: float, ss: int) 
                 frac += inside(p)
     frac /= ss ** 3
     sub = tuple(slice(a, b) for a, b in zip(lo, hi))
-    hu[sub] = hu[sub] * (1.0 - frac) + value * frac
+    blend = hu[sub] * (1.0 - frac) + value * frac
+    if np.issubdtype(hu.dtype, np.integer):          # painted in place: no float copy of the CT
+        info = np.iinfo(hu.dtype)
+        blend = np.clip(np.rint(blend), info.min, info.max)
+    hu[sub] = blend
 
 
 def _ball(c, r):
@@ -88,9 +93,10 @@ def _box(points, margin):
 
 def add_reference_frame(volume, T_Pre_P: RigidTransform, marker: dict = PATIENT_MARKER, *,
                         sphere_hu: float = SPHERE_HU, posts: bool = True, pin: bool = True,
-                        supersample: int = 3):
-    """A copy of ``volume`` (engine.ct.Volume) with the frame drawn at ``T_Pre_P``. Raises
-    ValueError when a sphere falls outside the volume's grid."""
+                        pin_length_mm: float = PIN_LENGTH_MM, supersample: int = 3):
+    """A copy of ``volume`` (engine.ct.Volume) with the frame drawn at ``T_Pre_P`` (an int16
+    CT stays int16: painted in its own dtype). The pin runs from the hub ``pin_length_mm``
+    against the star's normal. Raises ValueError when a sphere falls outside the grid."""
     from engine.ct.volume import Volume
 
     sph = T_Pre_P @ np.asarray(marker["spheres_mm"], dtype=np.float64)
@@ -101,11 +107,12 @@ def add_reference_frame(volume, T_Pre_P: RigidTransform, marker: dict = PATIENT_
     margin = r / volume.spacing
     if np.any(ijk - margin < -0.5) or np.any(ijk + margin > np.array(volume.shape) - 0.5):
         raise ValueError("the reference frame's spheres do not all lie inside the CT's grid")
-    hu = np.asarray(volume.hu, dtype=np.float32).copy()
+    src = np.asarray(volume.hu)
+    hu = src.copy() if np.issubdtype(src.dtype, np.integer) else src.astype(np.float32)
     hub = sph.mean(axis=0)
     normal = T_Pre_P.apply_vector([1.0, 0.0, 0.0])
     if pin:
-        a, b = hub - 5.0 * normal, hub - PIN_LENGTH_MM * normal
+        a, b = hub - 5.0 * normal, hub - float(pin_length_mm) * normal
         _paint(hu, inv, aff, *_box([a, b], PIN_DIAMETER_MM), _rod(a, b, PIN_DIAMETER_MM / 2), PIN_HU, supersample)
     if posts:
         for c in sph:
@@ -114,6 +121,4 @@ def add_reference_frame(volume, T_Pre_P: RigidTransform, marker: dict = PATIENT_
                    POST_HU, supersample)
     for c in sph:
         _paint(hu, inv, aff, *_box(c, r + 1.0), _ball(c, r), sphere_hu, supersample)
-    if np.issubdtype(np.asarray(volume.hu).dtype, np.integer):
-        hu = np.clip(np.rint(hu), -32768, 32767).astype(np.int16)
     return Volume(hu, aff, dict(volume.meta, reference_frame=True))

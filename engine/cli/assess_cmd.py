@@ -34,7 +34,8 @@ def _volume(args):
     if args.ct == "phantom":
         from engine.ct.source import load_configured_ct
 
-        return load_configured_ct(dataclasses.replace(cfg, ct=dataclasses.replace(cfg.ct, path="phantom"))).volume
+        return load_configured_ct(dataclasses.replace(cfg, ct=dataclasses.replace(cfg.ct, path="phantom")),
+                                  register=False).volume
     from engine.ct.io import load_ct
 
     return load_ct(args.ct, nrrd_space=cfg.ct.nrrd_space)      # CTLoadError on a bad CT

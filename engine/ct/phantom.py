@@ -2,12 +2,16 @@
 
 ``build_phantom`` makes the CT (HU int16, axis-aligned: i -> +x patient left, j -> +y
 posterior, k -> +z superior; x symmetric about 0) and the plans of ``CT.plans.json``
-(DESIGN.md); ``write_phantom`` writes them with 3D Slicer line markups;
+(DESIGN.md); the CT carries the patient reference frame (its four 11.5 mm spheres on a
+star on a pin over the left iliac wing, ``engine.calibration.marker_ct``) at
+``REFERENCE_FRAME_POSE`` (``T_Pre_P``), as the paper's CT was taken with the patient marker
+attached, so ``register-markers`` finds ``T_P_Pre``; ``write_phantom`` writes them with 3D Slicer line markups;
 ``load_or_build_phantom`` keeps a built copy in a cache folder. Landmarks and view axes
 are for tests and the autopilot (which aims the AP, inlet and teardrop views).
 Deterministic: the same voxel size gives bit-identical volumes. Any thread may call
-these. Building takes ~3 s at 1 mm (401 x 281 x 261, 59 MB int16; ~0.5 GB peak while
-building) and ~0.3 s at 2 mm, plus ~1 s once per process for the plans.
+these. Building takes ~3-5 s at 1 mm (401 x 296 x 261, 62 MB int16; ~0.5 GB peak while
+building) and ~0.3 s at 2 mm, plus ~1 s once per process for the plans. The frame breaks the
+mirror symmetry only inside ``frame_box()``.
 """
 
 from __future__ import annotations
@@ -19,20 +23,23 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.calibration.marker_ct import PATIENT_MARKER, add_reference_frame
 from engine.ct import phantom_frame as pf
 from engine.ct.phantom_build import assemble
 from engine.ct.phantom_plans import ground_truth_plans, trajectory_angles
 from engine.ct.volume import Volume
+from engine.geometry import RigidTransform
 from engine.markups import line_markup, write_json, write_json_atomic
 
-__all__ = ["PHANTOM_LANDMARKS", "PHANTOM_VERSION", "build_count", "build_phantom",
+__all__ = ["PHANTOM_LANDMARKS", "PHANTOM_VERSION", "REFERENCE_FRAME_POSE", "build_count", "build_phantom",
+           "frame_box",
            "corridor_direction", "load_or_build_phantom", "s2ai_entry_seed", "trajectory_angles",
            "view_direction", "view_target", "write_phantom", "phantom_paths", "ground_truth_plans"]
 
 log = logging.getLogger(__name__)
 
 # Bump whenever the geometry or HU change: cached copies with another version are rebuilt.
-PHANTOM_VERSION = "pelvis-1"
+PHANTOM_VERSION = "pelvis-2"        # 2: the patient reference frame in the CT
 VOXEL_MM_RANGE = (0.5, 4.0)
 
 
@@ -62,6 +69,19 @@ for _p in PHANTOM_LANDMARKS.values():
 # sacral surface from the promontory to S2 descends this much posteriorly; DESIGN ~25).
 INLET_TILT_DEG = float(np.degrees(np.arctan2(38.0 - 21.0, 20.0 + 21.0)))
 
+# The patient reference frame (marker_ct.PATIENT_MARKER) as the CT shows it (T_Pre_P): the
+# star 135 mm posterior (toward the tracker), facing posterior, over the left iliac wing,
+# spheres at LPS (58, 135, 46), (99, 135, 17), (146, 135, 46), (98.5, 135, 90). Placed by
+# projecting it into the autopilot's views: every part of it stays >= 0.68 of the field-of-
+# view radius from the image centre in the AP and inlet views and >= 0.42 in both teardrop
+# views (marker_ct.default_frame_pose, 37 mm more medial, comes within 0.13 of the right
+# teardrop's centre: over the teardrop). Its titanium pin stops in the soft tissue 11 mm
+# above the wing (bone at y = -11 under the hub) so that in a bone mask (HU >= 150) the frame
+# is an object of its own, not part of the pelvis (a pin drilled in would join them).
+REFERENCE_FRAME_POSE = RigidTransform.from_rt(
+    np.column_stack([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]), [58.0, 135.0, 46.0])
+FRAME_PIN_LENGTH_MM = 135.0
+
 _builds = 0
 
 
@@ -83,8 +103,23 @@ def build_phantom(voxel_mm: float = 1.0) -> tuple[Volume, dict]:
     v = _check_voxel(voxel_mm)
     hu, affine = assemble(v)
     _builds += 1
-    meta = {"format": "phantom", "phantom_version": PHANTOM_VERSION, "voxel_mm": v}
-    return Volume(hu, affine, meta), ground_truth_plans()
+    vol = add_reference_frame(Volume(hu, affine), REFERENCE_FRAME_POSE, pin_length_mm=FRAME_PIN_LENGTH_MM)
+    return Volume(vol.hu, affine, _meta(v)), ground_truth_plans()
+
+
+def _meta(voxel_mm: float, **extra) -> dict:
+    return {"format": "phantom", "phantom_version": PHANTOM_VERSION, "voxel_mm": voxel_mm,
+            "reference_frame": {"T_Pre_P": REFERENCE_FRAME_POSE.to_list(), "marker": PATIENT_MARKER}, **extra}
+
+
+def frame_box(margin_mm: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """LPS box (lo, hi) holding the reference frame (spheres, posts, pin) with ``margin_mm``."""
+    sph = REFERENCE_FRAME_POSE @ np.asarray(PATIENT_MARKER["spheres_mm"], float)
+    hub = sph.mean(axis=0)
+    tip = hub - FRAME_PIN_LENGTH_MM * REFERENCE_FRAME_POSE.apply_vector([1.0, 0.0, 0.0])
+    pts = np.vstack([sph, tip])
+    r = PATIENT_MARKER["sphere_diameter_mm"] / 2.0 + margin_mm
+    return pts.min(axis=0) - r, pts.max(axis=0) + r
 
 
 def _stem(path: Path) -> Path:
@@ -139,9 +174,7 @@ def load_or_build_phantom(cache_dir, voxel_mm: float = 1.0) -> tuple[Volume, dic
         try:
             with np.load(path, allow_pickle=False) as z:
                 if str(z["version"]) == PHANTOM_VERSION:
-                    meta = {"format": "phantom", "phantom_version": PHANTOM_VERSION,
-                            "voxel_mm": v, "path": str(path)}
-                    return (Volume(z["hu"], z["affine"], meta),
+                    return (Volume(z["hu"], z["affine"], _meta(v, path=str(path))),
                             json.loads(str(z["plans"])))
         except (OSError, ValueError, KeyError) as exc:  # unreadable cache: rebuild it
             log.warning("phantom cache %s unreadable (%s); rebuilding", path, exc)

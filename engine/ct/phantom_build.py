@@ -17,7 +17,7 @@ from engine.ct.phantom_hip import femur, hip_bone
 from engine.ct.phantom_sdf import F, block_of
 
 FOV_HALF_X = 200.0                 # mm: x in [-200, 200]
-FOV_Y = (-150.0, 130.0)            # anterior .. posterior
+FOV_Y = (-150.0, 145.0)            # anterior .. posterior (the reference frame's star at y = 135)
 FOV_Z = (-140.0, 120.0)            # inferior .. superior
 BONE_BOX = ((0.0, -95.0, -140.0), (150.0, 80.0, 100.0))
 HU_AIR, HU_FAT, HU_MUSCLE = -1000, -100, 40

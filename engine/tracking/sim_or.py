@@ -3,14 +3,17 @@
 Room / tracker frame ``S`` and the C-arm's joints: see ``carm_kinematics``. The patient
 lies prone, head toward room +x (LPS: L -> +y, P -> +z, S -> +x); the CT point
 ``ct_center_pre`` (e.g. the volume's centre) lies at ``tracking.sim.ct_center_in_room_mm``.
-The patient marker P sits on the pelvis: ``T_S_P = T_S_Pre · inv(T_P_Pre)`` with the
-configured registration (so the demo's ``T_P_Pre`` is the truth). The cannula's tip and
-axis come from ``cfg.tool``; it stays where it was put (room frame) until moved.
+The patient marker P sits on the pelvis: ``T_S_P = T_S_Pre · inv(T_P_Pre_true)``, where
+``T_P_Pre_true`` is where the CT shows the reference frame (given by the stack for the demo
+phantom) or else the configured registration. The cannula's true tip and axis are
+``cfg.tool``'s as built (a calibration changes what the console believes, not the tool); it
+stays where it was put (room frame) until moved. The lab fixtures (calibration phantom,
+pivot divot, the table cleared): ``sim_lab``.
 
-Tracked poses: ``T_S_C`` (gantry marker) is placed so that ``T_S_C · T_C_Source`` (config)
-is the *believed* source, which differs from ``true_T_S_Source()`` by the fixed
+Tracked poses: ``T_S_C`` (gantry marker) is placed so that ``T_S_C · T_C_Source`` (config at
+construction: the C-arm's nominal) is the *believed* source, which differs from ``true_T_S_Source()`` by the fixed
 calibration error (``calibration_error``). Each tracker tick (``rate_hz`` of the injectable
-``clock``) reports C, P and T with noise (RMS of the 3D error: ``noise_mm``, ``noise_deg``),
+``clock``) reports C, P and T (and the calibration phantom's marker while it is placed) with noise (RMS of the 3D error: ``noise_mm``, ``noise_deg``),
 delivered ``latency_s`` later; random single-marker dropouts report "not visible". All of it
 is seeded: the same clock readings and commands give the same samples.
 
@@ -28,9 +31,10 @@ from typing import Callable
 import numpy as np
 
 from engine.config import Config
-from engine.geometry import GeometryError, RigidTransform, perturbed, rotation_about
+from engine.geometry import GeometryError, RigidTransform, perturbed, rotation_about, rotation_between
 from engine.tracking.calibration_error import calibration_error_transform
 from engine.tracking.carm_kinematics import CArmJoints, CArmKinematics, JOINTS
+from engine.tracking.sim_lab import LabFixtures
 from engine.tracking.source import PoseSample, TrackingSource
 
 # columns: where LPS's L, P, S axes point in the room (prone, head toward +x)
@@ -38,24 +42,14 @@ R_S_LPS = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 _MAX_CATCH_UP_S = 10.0   # a clock jump longer than this skips ticks instead of emitting them
 
 
-def _rotation_between(a, b) -> np.ndarray:
-    """Smallest rotation taking unit vector a to unit vector b."""
-    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(a @ b)
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return rotation_about(perp, 180.0)
-    return rotation_about(axis, float(np.degrees(np.arctan2(s, c))))
-
-
-class SimOR(TrackingSource):
-    """Simulated C-arm, patient and cannula markers; a :class:`TrackingSource`."""
+class SimOR(LabFixtures, TrackingSource):
+    """Simulated C-arm, patient and cannula markers; a :class:`TrackingSource`. ``T_P_Pre_true``:
+    the patient marker's true registration (default: the config's, else 150 mm above the CT
+    centre)."""
 
     def __init__(self, cfg: Config, clock: Callable[[], float] = time.monotonic,
-                 ct_center_pre=(0.0, 0.0, 0.0), kinematics: CArmKinematics | None = None):
+                 ct_center_pre=(0.0, 0.0, 0.0), kinematics: CArmKinematics | None = None,
+                 T_P_Pre_true: RigidTransform | None = None):
         super().__init__(cfg.tracking.rigid_tol, name="sim")
         sim = cfg.tracking.sim
         self.clock = clock
@@ -70,8 +64,8 @@ class SimOR(TrackingSource):
         self._calibration_error0, self._cfg_sim = self.calibration_error, sim
         c = np.asarray(ct_center_pre, dtype=np.float64)
         self._T_S_Pre0 = RigidTransform.from_rt(R_S_LPS, np.asarray(sim.ct_center_in_room_mm) - R_S_LPS @ c)
-        T_P_Pre = cfg.registration.T_P_Pre or RigidTransform.from_translation(-(c + [0.0, 150.0, 60.0]))
-        self.T_P_Pre_true = T_P_Pre
+        self.T_P_Pre_true = (T_P_Pre_true or cfg.registration.T_P_Pre
+                             or RigidTransform.from_translation(-(c + [0.0, 150.0, 60.0])))
         self.tool_tip, self.tool_axis = np.asarray(cfg.tool.tip_mm, float), np.asarray(cfg.tool.n_tool, float)
         self._lock = threading.RLock()
         self._rng = np.random.default_rng(sim.seed)
@@ -86,6 +80,7 @@ class SimOR(TrackingSource):
         self._T_S_T = RigidTransform.identity()
         self._drill_start: np.ndarray | None = None
         self._channels: tuple = ()                 # drilled: ((start, end) CT mm, ...)
+        self._init_lab(cfg, sim.seed)
         self.set_tool_pose(c + [0.0, 200.0, 0.0], [0.0, -1.0, 0.0])   # 200 mm above the back, pointing down
 
     # -- TrackingSource ------------------------------------------------------------------
@@ -132,9 +127,10 @@ class SimOR(TrackingSource):
             for i, m in enumerate(self.markers):
                 if drops[i] < self.dropout_per_s / self.rate_hz:
                     self._dropout_until[m] = max(self._dropout_until[m], t + self.dropout_s)
-                hidden = m in self._hidden or t < self._dropout_until[m]
+                hidden = m in self._hidden or t < self._dropout_until[m] or (i == 1 and not self._patient_in)
                 T = None if hidden else self._noisy(truth[m], noise[i])
                 self._pending.append((t + self.latency_s, self._k, m, T, t))
+            self._lab_tick(t, self._k)
             self._k += 1
 
     def _tick_time(self, k: int) -> float:
@@ -195,7 +191,7 @@ class SimOR(TrackingSource):
             tip_S, d_S = F @ np.asarray(tip, float), F.apply_vector(np.asarray(direction, float))
             if not (np.all(np.isfinite(tip_S)) and np.linalg.norm(d_S) > 0):
                 raise GeometryError("tool pose: tip must be finite and direction non-zero")
-            R = rotation_about(d_S, roll_deg) @ _rotation_between(self.tool_axis, d_S)
+            R = rotation_about(d_S, roll_deg) @ rotation_between(self.tool_axis, d_S)
             self._changing()
             self._T_S_T = RigidTransform.from_rt(R, tip_S - R @ self.tool_tip)
             return self._T_S_T
@@ -248,6 +244,10 @@ class SimOR(TrackingSource):
         """What the tracking chain computes: ``T_S_C · T_C_Source`` (noise-free)."""
         return self._T_S_C() @ self.T_C_Source
 
+    def true_T_C_Source(self) -> RigidTransform:
+        """The device's true ``T_C_Source`` (what a perfect calibration finds)."""
+        return self.T_C_Source @ self.calibration_error
+
     def _T_S_C(self) -> RigidTransform:
         return self.true_T_S_Source() @ self.calibration_error.inverse() @ self.T_C_Source.inverse()
 
@@ -286,11 +286,12 @@ class SimOR(TrackingSource):
 
     def instrument_scene(self):
         """What is in the beam besides the patient, at its true pose: the cannula with its
-        K-wire, and the channels drilled so far (``engine.xray.instruments``)."""
+        K-wire, the channels drilled so far, the calibration phantom's spheres when placed,
+        and whether the patient is there at all (``engine.xray.instruments``)."""
         from engine.xray.instruments import WIRE_DIAMETER_MM, Channel, InstrumentScene, tool_rods
 
         with self._lock:
             tip, axis = self.true_tool_in_ct()
             rods = tool_rods(tip, axis) if self.markers[2] not in self._hidden else ()
             channels = tuple(Channel(a, b, WIRE_DIAMETER_MM / 2) for a, b in self._channels)
-            return InstrumentScene(rods, channels)
+            return InstrumentScene(rods, channels, self._lab_balls(self.T_S_Pre()), self._patient_in)

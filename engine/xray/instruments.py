@@ -4,7 +4,11 @@ The simulated C-arm's shots show the cannula (3D-printed PLA), the K-wire / dril
 (steel, Ø 2.8 mm, taken as iron) and the drilled channel (tissue removed) at their *true*
 poses, so a verification shot can disagree with the overlay as it can in the OR. Each is an
 analytic finite cylinder (hollow for the cannula) in the CT frame (LPS mm): per detector
-ray the chord length through it is exact (:func:`chord_mm`). The patient's own soft-tissue
+ray the chord length through it is exact (:func:`chord_mm`). The C-arm calibration
+phantom's spheres are analytic balls (:class:`Ball`; chords averaged over sub-pixel rays by
+``engine.calibration.synthetic.path_lengths``, the calibration tests' own renderer). A scene
+without the patient (``patient`` False: the table cleared for a calibration) is the
+instruments in air. The patient's own soft-tissue
 and bone masses per ray come from the polychromatic projector (``DrrImage.paths_g_cm2``);
 a channel removes the tissue along its chord (sampled from the CT at the chord's points);
 then, only on the rays an instrument touches, −ln(I/I0) is summed exactly over the
@@ -25,7 +29,8 @@ from engine.geometry import RigidTransform
 STEEL_DENSITY = 7.9          # g/cm³ (stainless steel; its attenuation taken as iron's)
 PLA_DENSITY = 1.24           # g/cm³ (polylactic acid, 3D printed)
 WIRE_DIAMETER_MM = 2.8
-MATERIAL_TABLE = {"steel": "iron", "pla": "pla"}
+MATERIAL_TABLE = {"steel": "iron", "pla": "pla", "aluminium": "aluminium"}
+BALL_SUPERSAMPLE = 3
 
 
 @dataclass(frozen=True)
@@ -51,15 +56,28 @@ class Channel:
 
 
 @dataclass(frozen=True)
+class Ball:
+    """A solid sphere at ``centre`` (CT mm) of ``radius`` mm, ``material`` at ``density`` g/cm³."""
+
+    centre: tuple
+    radius: float
+    material: str
+    density: float
+
+
+@dataclass(frozen=True)
 class InstrumentScene:
-    """Everything in the beam besides the CT: rods and channels (CT frame)."""
+    """Everything in the beam besides the CT: rods, channels and balls (CT frame); ``patient``
+    False when the patient is not in the beam (only the instruments are then imaged)."""
 
     rods: tuple = ()
     channels: tuple = ()
+    balls: tuple = ()
+    patient: bool = True
 
     @property
     def empty(self) -> bool:
-        return not self.rods and not self.channels
+        return not self.rods and not self.channels and not self.balls
 
 
 def tool_rods(tip, axis, wire_back_mm: float = 220.0, cannula_gap_mm: float = 12.0,
@@ -167,6 +185,10 @@ def add_instruments(raw: np.ndarray, paths_g_cm2: np.ndarray, T_pre_source: Rigi
         c = rod_chord_mm(o, d, rod)
         extra[rod.material] += c / 10.0 * rod.density
         touched |= c > 0
+    for ball in scene.balls:
+        c = ball_chord_mm(T_pre_source, K, W, H, ball).reshape(-1)
+        extra[ball.material] += c / 10.0 * ball.density
+        touched |= c > 0
     idx = np.nonzero(touched)[0]
     if idx.size == 0:
         return raw
@@ -179,6 +201,14 @@ def add_instruments(raw: np.ndarray, paths_g_cm2: np.ndarray, T_pre_source: Rigi
     out = raw.reshape(-1).copy()
     out[idx] = -np.log(np.maximum(intensity, 1e-300))
     return out.reshape(H, W).astype(raw.dtype)
+
+
+def ball_chord_mm(T_pre_source: RigidTransform, K, width: int, height: int, ball: Ball) -> np.ndarray:
+    """(H, W) mean chord (mm) of each pixel's sub-pixel rays through ``ball``: exact per ray."""
+    from engine.calibration.synthetic import path_lengths
+
+    c_src = T_pre_source.inverse() @ np.asarray(ball.centre, dtype=np.float64)
+    return path_lengths(K, width, height, c_src[None], float(ball.radius), BALL_SUPERSAMPLE)
 
 
 def _chord_points(o, dirs, p0, p1, radius, n) -> np.ndarray:

@@ -15,7 +15,8 @@ for ``sim``.
 
 Renderer: ``render(T_pre_source, K, width, height, rng, scene) -> (H, W) float`` of
 −ln(I/I0) (noise included; ``rng`` seeds it; ``scene`` the instruments in the beam at their
-true poses, ``SimOR.instrument_scene()``: the cannula, the K-wire, drilled channels).
+true poses, ``SimOR.instrument_scene()``: the cannula, the K-wire, drilled channels, the
+calibration phantom's spheres; without the patient when it is not on the table).
 :func:`make_drr_renderer` builds one from an ``engine.drr.Projector`` (polychromatic,
 instruments by ``engine.xray.instruments``, quantum noise). Each shot's noise is seeded by
 (``seed``, shot number): reproducible. Thread: the owner (the procedure thread) calls ``shoot``.
@@ -53,11 +54,13 @@ def make_drr_renderer(projector, photons_per_pixel: float, electronic_sigma: flo
 
     def render(T_pre_source: RigidTransform, K, width: int, height: int,
                rng: np.random.Generator, scene=None) -> np.ndarray:
-        view = View.create(K, width, height, T_pre_source)
-        img = projector.render(view, mode="poly")
-        raw = img.raw
+        if scene is not None and not scene.patient:     # the table cleared: instruments in air
+            raw, paths = np.zeros((height, width), np.float32), np.zeros((2, height, width), np.float32)
+        else:
+            img = projector.render(View.create(K, width, height, T_pre_source), mode="poly")
+            raw, paths = img.raw, img.paths_g_cm2
         if scene is not None and not scene.empty:
-            raw = add_instruments(raw, img.paths_g_cm2, T_pre_source, K, scene, projector.poly,
+            raw = add_instruments(raw, paths, T_pre_source, K, scene, projector.poly,
                                   projector.volume, projector.materials)
         return add_noise(raw, noise, rng)
 

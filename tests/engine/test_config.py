@@ -19,9 +19,10 @@ def test_default_config_parses_with_demo_values():
     assert isinstance(cfg, Config)
     assert cfg.carm.sdd_mm == 1020.0 and cfg.carm.detector_px == 1536
     assert abs(cfg.carm.detector_mm - 297.984) < 1e-9          # 1536 x 0.194 mm
-    assert cfg.registration.state == "known"
-    assert np.allclose(cfg.registration.T_P_Pre.matrix[:3, 3], [0.0, -150.0, -60.0])   # default.yaml
-    assert np.allclose(cfg.registration.T_P_Pre.R, np.eye(3))
+    assert cfg.registration.state == "markers" and cfg.registration.marker_file is None   # the built-in frame
+    # the inline T_P_Pre (for state known) is where the phantom's frame is: sphere 0 at LPS (58, 135, 46)
+    assert np.allclose(cfg.registration.T_P_Pre @ np.array([58.0, 135.0, 46.0]), 0.0)
+    assert np.allclose(cfg.registration.T_P_Pre.matrix[:3, :3], [[0, 1, 0], [1, 0, 0], [0, 0, -1]])
     assert cfg.tracking.source == "sim" and cfg.markers.carm == "CarmToTracker"
     assert len(cfg.sha256) == 64 and cfg.ct.allow_non_ct is False
     a = cfg.assessment                  # DESIGN.md "assess": HU >= 150, 2 mm wall, 60/90 mm
@@ -66,6 +67,10 @@ def write(tmp_path, text, name="c.yaml"):
     ("registration: {state: known}", "registration.T_P_Pre", "required"),
     ("registration: {state: known, T_P_Pre: [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}",
      "registration.T_P_Pre", "rigid"),
+    ("registration: {state: register}", "registration.state", "one of"),
+    ("registration: {state: known, T_P_Pre: [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], marker_file: m.json}",
+     "registration.marker_file", "only used with state 'markers'"),
+    ("registration: {state: markers, marker_file: missing.json}", "registration.marker_file", "not found"),
     ("carm: {T_C_Source: [[1,0,0],[0,1,0],[0,0,1]]}", "carm.T_C_Source", "shape"),
     ("carm: 5", "carm", "mapping"),
     ("display: {rotate_deg: 45}", "display.rotate_deg", "one of"),

@@ -16,7 +16,10 @@ from engine.tracking.sim_or import SimOR
 from engine.tracking.source import PoseSample, TrackingSource
 
 ROOT = Path(__file__).resolve().parents[2]
-CFG = load_config(ROOT / "config" / "default.yaml")
+_DEMO = load_config(ROOT / "config" / "default.yaml")
+# the engine alone, with the registration the demo config knows (the demo's own is found in the
+# CT's reference frame when the CT loads: registration.state markers, tested with the stack)
+CFG = dataclasses.replace(_DEMO, registration=dataclasses.replace(_DEMO.registration, state="known"))
 
 
 class Clock:

@@ -33,6 +33,15 @@ def bone(built):
     return ndi.binary_closing(vol.hu >= BONE_HU, iterations=1)
 
 
+@pytest.fixture(scope="module")
+def frame_voxels(built):
+    """The voxels the reference frame changed: the phantom vs its anatomy alone."""
+    from engine.ct.phantom_build import assemble
+
+    hu, _ = assemble(2.0)
+    return built[0].hu != hu
+
+
 def _nearest(vol, mask, pts):
     ijk = np.rint(vol.lps_to_index(np.atleast_2d(pts))).astype(int)
     ok = np.all((ijk >= 0) & (ijk < np.array(vol.shape)), axis=1)
@@ -52,7 +61,7 @@ def _perp(d):
     return u, np.cross(d, u)
 
 
-def test_volume_grid_and_dtype(built):
+def test_volume_grid_and_dtype(built, frame_voxels):
     vol, _ = built
     assert vol.hu.dtype == np.int16
     assert np.allclose(vol.affine[:3, :3], np.diag([2.0, 2.0, 2.0]))   # i->L, j->P, k->S
@@ -61,7 +70,9 @@ def test_volume_grid_and_dtype(built):
     pts = np.array(list(PHANTOM_LANDMARKS.values()))
     assert np.all(pts > lo + 30) and np.all(pts < hi - 10)
     assert vol.hu.nbytes * 8 < 200e6          # at 1 mm: 8x the voxels, still < 200 MB
-    assert np.array_equal(vol.hu, vol.hu[::-1])   # mirror-symmetric about x = 0
+    away = ~(frame_voxels | frame_voxels[::-1])   # mirror-symmetric about x = 0 but for the frame
+    assert np.array_equal(vol.hu[away], vol.hu[::-1][away])
+    assert not np.array_equal(vol.hu, vol.hu[::-1])
 
 
 def test_deterministic(built):
@@ -150,9 +161,9 @@ def test_corridor_cross_section_is_a_closed_cortical_ring(built):
         assert centre.sum() * 0.25 > np.pi * p["clearance_mm"] ** 2   # mm^2, the lumen
 
 
-def test_cortex_and_cancellous_hu(built, bone):
+def test_cortex_and_cancellous_hu(built, bone, frame_voxels):
     vol, _ = built
-    hu = vol.hu
+    hu = np.where(frame_voxels, -1000, vol.hu)              # the frame's HU are its own
     mask = hu >= BONE_HU
     depth = ndi.distance_transform_edt(mask, sampling=2.0)
     shell = mask & (depth <= 2.0)                # the outermost voxel layer: cortex
