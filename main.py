@@ -108,6 +108,8 @@ def main(argv=None) -> int:
 
             return run_console(args.cfg, screenshot=args.screenshot)
         if args.command == "autopilot" and not args.headless:
+            if args.skip_setup:                # the console autopilot always runs the lab set-up
+                raise UsageError("--skip-setup: only with --headless")
             from console.autopilot import run_console_autopilot   # the console, clicked through
 
             return run_console_autopilot(args)

@@ -17,6 +17,7 @@ import io
 import json
 from pathlib import Path
 
+from engine.report_setup import format_setup_lines, setup_section
 from engine.session_store import FILE_MODE, PATIENT_FILE, fsync_dir, make_private_dir, to_json
 from engine.workflow_counts import totals
 from engine.workflow_model import ACCEPTED, PHASES, SIDES, VIEW_NAMES, VIEWS
@@ -54,6 +55,7 @@ def build_report(session, include_patient_identity: bool = False) -> dict:
         "shots_counted": len(wf.shots),
         "missing_on_disk": list(session.missing_on_disk),
         "problems": list(session.problems),
+        "setup": setup_section(session),
     }
     if include_patient_identity:
         try:
@@ -100,6 +102,7 @@ def format_text(report: dict) -> str:
     lines += ["", f"distinct X-rays {t['xrays']} (calibration {t['calibration_xrays']}, no side "
                   f"{t['unassigned_xrays']}), fluoroscopy {t['fluoro_time_s_estimated']:.2f} s (estimated); "
                   f"shots on disk {report['shots_on_disk']}, counted {report['shots_counted']}"]
+    lines += format_setup_lines(report.get("setup") or {})
     if "patient" in report:
         lines.append(f"patient: {report['patient']}")
     lines += [f"problem: {p}" for p in report["problems"]]

@@ -60,3 +60,19 @@ def registration_truth(sim, T_P_Pre: RigidTransform, plans) -> dict:
     tre = float(np.linalg.norm(T_P_Pre @ pts - true @ pts, axis=1).max()) if len(pts) else None
     mm, deg = pose_distance(T_P_Pre, true)
     return {"corridor_tre_max_mm": None if tre is None else _r(tre), "distance_mm": _r(mm), "angle_deg": _r(deg, 5)}
+
+
+def format_setup(setup: dict) -> str:
+    """Three lines: each set-up measurement's own errors, then its errors against the truth."""
+    c, t, r = setup["carm"], setup["tool"], setup["registration"]
+    ct, tt, rt = c["truth"], t["truth"], r["truth"]
+    return "\n".join([
+        f"set-up (simulated OR): C-arm {c['shots_used']} of {c['exposures']} calibration shots, reprojection "
+        f"{c['rms_px']:.2f} px / {c['rms_mm_iso']:.3f} mm at the isocentre; vs truth {ct['calibrated']['distance_mm']:.2f} mm "
+        f"/ {ct['calibrated']['angle_deg']:.3f} deg, {ct['calibrated']['reprojection_detector_mm']:.2f} mm on the "
+        f"detector at the isocentre (the configured T_C_Source: {ct['nominal']['reprojection_detector_mm']:.2f} mm)",
+        f"  cannula: pivot RMS {t['pivot_rms_mm']:.2f} mm ({t['pivot_poses']} poses, {t['pivot_spread_deg']:.0f} deg), "
+        f"spin {t['spin_rms_deg']:.3f} deg, divot check {t['check_error_mm']:.2f} mm; vs truth tip "
+        f"{tt['tip_error_mm']:.2f} mm, axis {tt['axis_error_deg']:.3f} deg",
+        f"  registration ({r['method']}, {r['made']}): FRE {r['fre_mm']:.3f} mm; vs truth "
+        f"{rt['corridor_tre_max_mm']:.3f} mm at the S2AI corridors, {rt['angle_deg']:.4f} deg"]) + "\n"

@@ -1,14 +1,19 @@
 """The headless autopilot run: a whole simulated procedure on the engine alone, its files.
 
 :func:`run_headless` checks that the config describes the simulated OR (``tracking.source``
-and ``xray.source`` ``sim``, registration known or from the CT's markers, a CT with S2AI plans: the built-in phantom),
-builds the stack on a :class:`~engine.autopilot.headless.ManualClock` with its session in
-``OUT/session``, runs :class:`~engine.autopilot.script.ProcedureScript` for the sides asked,
+and ``xray.source`` ``sim``, registration known or from the CT's markers, a CT with S2AI
+plans: the built-in phantom), builds the stack on a
+:class:`~engine.autopilot.headless.ManualClock` with its session in ``OUT/session``, runs the
+lab set-up first (:class:`~engine.autopilot.calibration_run.LabSetup`: C-arm, cannula and
+registration measured in the simulated OR and used for the procedure; ``calibrate=False``
+skips it), then :class:`~engine.autopilot.script.ProcedureScript` for the sides asked,
 stops the stack (closing the session) and writes ``OUT/report.json`` (``report/1``, from the
-session as recorded, read back like ``main.py report`` does) and ``OUT/autopilot.json`` (the
+session as recorded, read back like ``main.py report`` does), ``OUT/autopilot.json`` (the
 script's decisions: every preview look, shot verdict and alignment check, with the
-criteria's measures). The report is written even when the script stops early (the session
-holds what was done). Blocks the calling thread; seconds to minutes.
+criteria's measures; ``setup``: the set-up's errors and their comparison with the simulated
+truth) and the set-up's results as calibration files a config can load
+(``OUT/calibration/{SOURCE,TOOL,REG}.yaml``). The report is written even when the script
+stops early (the session holds what was done). Blocks the calling thread; seconds to minutes.
 """
 
 from __future__ import annotations
@@ -86,15 +91,25 @@ def prepare(cfg: Config, out, sides: Sequence[str]):
     return ct, out, session_dir
 
 
-def run_script(op, plans, sides: Sequence[str], seed: int):
-    """Run the procedure script on an operator: ``(error or None, decisions log)``."""
+def run_script(op, plans, sides: Sequence[str], seed: int, calibrate: bool = True):
+    """Run the lab set-up (unless ``calibrate`` is False) and then the procedure script on an
+    operator with a stack: ``(error or None, decisions log)``; the set-up's summary is the
+    log's ``{"event": "setup", ...}`` entry (``finish`` moves it to autopilot.json's ``setup``)."""
+    from engine.autopilot.calibration_run import LabSetup
     from engine.autopilot.script import ProcedureScript
 
+    log: list[dict] = []
+    if calibrate:
+        lab = LabSetup(op, seed)
+        try:
+            log = lab.log + [lab.run()]
+        except AutopilotError as exc:
+            return f"set-up: {exc.reason}", lab.log
     script = ProcedureScript(op, plans, np.random.default_rng(seed))
     try:
-        return None, script.run(sides)
+        return None, log + script.run(sides)
     except AutopilotError as exc:
-        return exc.reason, script.log
+        return exc.reason, log + script.log
 
 
 def finish(cfg: Config, out: Path, session_dir: Path, sides, seed: int, error, log, simulated_s: float,
@@ -105,16 +120,23 @@ def finish(cfg: Config, out: Path, session_dir: Path, sides, seed: int, error, l
 
     session = Session.open(session_dir, readonly=True)
     report = build_report(session, include_patient_identity=cfg.report.include_patient_identity)
+    setup = next((d for d in log if d.get("event") == "setup"), None)
     summary = {"schema": SCHEMA, "research_use_only": True, "out": str(out), "session": str(session_dir),
                "sides": list(sides), "seed": int(seed), "finished": error is None, "error": error,
                "clock": "simulated", "simulated_s": round(simulated_s, 3), "wall_s": round(wall_s, 3),
-               **extra, "decisions": log}
+               **extra, "setup": None, "decisions": [d for d in log if d is not setup]}
+    if setup is not None:
+        from engine.autopilot.calibration_files import write_setup_files
+
+        summary["setup"] = {k: v for k, v in setup.items() if k != "event"}
+        summary["setup"]["files"] = write_setup_files(out / "calibration", setup, cfg)
     _write_json(out / "report.json", report)
     _write_json(out / "autopilot.json", summary)
     return AutopilotResult(report, summary, error)
 
 
-def run_headless(cfg: Config, out, sides: Sequence[str] = ("left", "right"), seed: int = 0) -> AutopilotResult:
+def run_headless(cfg: Config, out, sides: Sequence[str] = ("left", "right"), seed: int = 0,
+                 calibrate: bool = True) -> AutopilotResult:
     """Run the procedure (see the module doc). Raises AutopilotSetupError before anything
     is written when the setup is wrong; a script that stops early (AutopilotError) still
     yields the report, with ``error`` set."""
@@ -134,7 +156,7 @@ def run_headless(cfg: Config, out, sides: Sequence[str] = ("left", "right"), see
         stack.start()
         op = HeadlessOperator(stack, clock)
         try:
-            error, log = run_script(op, ct.plans, sides, seed)
+            error, log = run_script(op, ct.plans, sides, seed, calibrate)
         finally:
             op.close()
     finally:

@@ -4,7 +4,12 @@ a whole simulated procedure, both sides, without Qt.
 The simulated OR's assistant hunts each standard view with imperfect C-arm moves guided by
 the still DRR preview; shots are accepted or rejected by the view criteria of
 ``engine/autopilot/criteria.py``; the cannula is aligned on the accepted shots' overlays,
-drilled and verified (``engine/autopilot/script.py``). Time is simulated (seeded durations
+drilled and verified (``engine/autopilot/script.py``). Before the procedure the lab set-up runs
+in the simulated OR as a lab would (``engine/autopilot/calibration_run.py``: 9 calibration
+shots of the C-arm phantom, the cannula pivoted and spun in its divot, the CT registered to
+its reference frame) and its results are used; its errors, and theirs against the simulated
+truth, go to autopilot.json's ``setup`` and ``DIR/calibration/*.yaml``; ``--skip-setup``
+leaves it out (headless; the console autopilot always runs it). Time is simulated (seeded durations
 of moves, looks and drilling), so the report's phase times look like a procedure while the
 run takes about a minute. Writes ``DIR/session/`` (the session), ``DIR/report.json``
 (``report/1``) and ``DIR/autopilot.json`` (every decision); prints the Table-I-like report,
@@ -33,6 +38,9 @@ def add_arguments(p):
                    help="comma-separated sides in the order done (default: left,right)")
     p.add_argument("--seed", type=seed, default=0, metavar="N", help="seed of the simulated people (default 0)")
     p.add_argument("--json", action="store_true", help="print the autopilot/1 object instead of the table")
+    p.add_argument("--skip-setup", action="store_true",
+                   help="headless: skip the lab set-up before the procedure (C-arm calibration, cannula "
+                        "pivot/spin, CT-marker registration); the config's values are used as they are")
 
 
 def parse_sides(text: str) -> tuple[str, ...]:
@@ -48,6 +56,7 @@ def parse_sides(text: str) -> tuple[str, ...]:
 
 
 def run(args) -> int:
+    from engine.autopilot.calibration_truth import format_setup
     from engine.autopilot.runner import AutopilotSetupError, check_config, check_out, run_headless
     from engine.report import format_text
 
@@ -58,7 +67,7 @@ def run(args) -> int:
     try:
         check_config(args.cfg)
         check_out(out)
-        result = run_headless(args.cfg, out, sides, args.seed)
+        result = run_headless(args.cfg, out, sides, args.seed, calibrate=not args.skip_setup)
     except AutopilotSetupError as exc:
         raise UsageError(str(exc)) from None
     if args.json:
@@ -66,6 +75,8 @@ def run(args) -> int:
         sys.stdout.write("\n")
     else:
         sys.stdout.write(format_text(result.report))
+        if result.summary.get("setup"):
+            sys.stdout.write("\n" + format_setup(result.summary["setup"]))
         sys.stdout.write(f"\nsimulated {result.summary['simulated_s']:.0f} s in {result.summary['wall_s']:.1f} s; "
                          f"files in {out}\n")
     if result.error:

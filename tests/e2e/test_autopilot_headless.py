@@ -1,4 +1,5 @@
-"""``main.py autopilot --headless`` as a user runs it: one side of a simulated procedure
+"""``main.py autopilot --headless`` as a user runs it: the lab set-up (C-arm calibration shots,
+cannula pivot/spin, CT-marker registration) and then one side of a simulated procedure
 finishes with every view accepted, drilled and verified, and writes a report whose counts are
 the shots on disk; SIGKILL at random moments leaves a session that ``report`` reads in full;
 bad arguments are one line and exit 2. (2 mm phantom, 384² shots: CI speed.)"""
@@ -58,6 +59,9 @@ def test_one_side_runs_to_done_and_reports_what_is_on_disk(tmp_path, fast_config
     assert report["schema"] == "report/1" and report["research_use_only"] is True
     on_disk = sum(1 for p in (out / "session" / "shots").iterdir() if p.is_dir())
     assert report["shots_on_disk"] == report["shots_counted"] == on_disk == report["totals"]["xrays"]
+    setup = printed["setup"]                     # the lab set-up ran first: 9 calibration shots
+    n_cal = report["totals"]["calibration_xrays"]
+    assert n_cal == setup["carm"]["exposures"] >= setup["carm"]["shots_used"] >= 9
     assert set(report["sides"]) == {"left"}
     left = report["sides"]["left"]
     assert left["status"] == "done" and left["step"] == "done"
@@ -65,12 +69,13 @@ def test_one_side_runs_to_done_and_reports_what_is_on_disk(tmp_path, fast_config
         assert c["accepted"] >= 1 and c["pending"] == 0, (view, c)
         assert c["xrays"] == c["accepted"] + c["rejected"]
     assert left["views"]["teardrop"]["verification"] == 1 and left["accepted_verification_shots"]
-    assert left["total_xrays"] == on_disk
+    assert left["total_xrays"] + n_cal == on_disk            # calibration shots: in no side's views
     assert all(left["phase_times_s"][p] > 0 for p in PHASES), left["phase_times_s"]
     assert 30 <= left["phase_times_s"]["drilling"] <= 65          # modelled: 30-60 s of drilling
     decisions = json.loads((out / "autopilot.json").read_text())["decisions"]
     shots = [d for d in decisions if d["event"] == "shot"]
-    assert len(shots) == on_disk and sum(d["accepted"] for d in shots) == 4
+    assert len(shots) + n_cal == on_disk and sum(d["accepted"] for d in shots) == 4
+    assert sum(d["event"] == "calibration_shot" for d in decisions) == n_cal
     assert any(d["event"] == "alignment" and d["ok"] for d in decisions)
     assert not (out / "screenshots").exists()
     rep = run("report", out / "session", "--json")                  # the CLI reads it the same
@@ -109,6 +114,8 @@ def test_bad_output_folders_and_sides_are_exit_2(tmp_path, fast_config):
     # the console autopilot (no --headless) checks its arguments the same way, before any window
     assert "unknown side" in one_error_line(run("autopilot", "--out", tmp_path / "q", "--sides", "middle",
                                                 config=fast_config))
+    assert "--skip-setup" in one_error_line(run("autopilot", "--out", tmp_path / "q", "--skip-setup",
+                                                config=fast_config))
     igtl = tmp_path / "igtl.yaml"
     data = yaml.safe_load(fast_config.read_text())
     data["tracking"]["source"] = "igtl://127.0.0.1:18944"
@@ -123,10 +130,42 @@ def test_the_right_side_alone_runs_to_done_and_its_verification_shows_the_wire(t
     report = json.loads((out / "report.json").read_text())
     assert set(report["sides"]) == {"right"}
     assert all(report["sides"]["right"]["views"][v]["accepted"] >= 1 for v in ("ap", "inlet", "teardrop"))
-    decisions = json.loads((out / "autopilot.json").read_text())["decisions"]
+    summary = json.loads((out / "autopilot.json").read_text())
+    check_lab_set_up(summary["setup"], report, tmp_path, fast_config)
+    decisions = summary["decisions"]
     verif = [d for d in decisions if d["event"] == "shot" and d["purpose"] == "verification" and d["accepted"]]
     assert verif, decisions[-5:]
     # the simulated C-arm shows the K-wire; it lies on the drawn trajectory within the 1.7 mm
     # calibration error (2.2 px at 384 px) plus a pixel
     for d in verif:
         assert d["wire"]["seen"] and d["wire"]["offset_px"] <= 1.7 / (298.0 / 384) + 1.0, d["wire"]
+
+
+def check_lab_set_up(s, report, tmp_path, fast_config):
+    """The set-up's own errors as a lab sees them, and against the simulated truth: the C-arm
+    calibration removes the configured 1.7 mm error, the cannula tip and the registration come
+    within a fraction of a millimetre; the results are in the session's report and in
+    calibration files that a config loads."""
+    import numpy as np
+
+    from engine.config import load_config
+
+    c, t, g = s["carm"], s["tool"], s["registration"]
+    assert c["rms_px"] < 1.0 and c["truth"]["nominal"]["reprojection_detector_mm"] == pytest.approx(1.7, abs=1e-3)
+    assert c["truth"]["calibrated"]["reprojection_detector_mm"] < 0.5          # from 1.7 mm
+    assert c["truth"]["calibrated"]["distance_mm"] < 1.5 and c["truth"]["calibrated"]["angle_deg"] < 0.5
+    assert t["pivot_rms_mm"] < 0.5 and t["check_error_mm"] < 0.5 and t["truth"]["tip_error_mm"] < 0.5
+    assert t["truth"]["axis_error_deg"] < 0.5
+    assert g["method"] == "markers" and g["fre_mm"] < 0.3 and g["truth"]["corridor_tre_max_mm"] < 0.5
+    assert report["setup"]["registration"]["method"] == "markers"
+    assert [x["section"] for x in report["setup"]["calibrations"]] == ["carm", "tool"]
+    cfg_path = tmp_path / "calibrated.yaml"            # the files load into a config: the values used
+    data = yaml.safe_load(fast_config.read_text())
+    data["carm"]["calibration_file"] = s["files"]["carm"]
+    data["tool"]["calibration_file"] = s["files"]["tool"]
+    data["registration"] = {"file": s["files"]["registration"]}
+    cfg_path.write_text(yaml.safe_dump(data))
+    cfg = load_config(cfg_path)
+    assert np.allclose(cfg.carm.T_C_Source.matrix, c["T_C_Source"]) and np.allclose(cfg.tool.tip_mm, t["tip_mm"])
+    assert cfg.registration.state == "known" and np.allclose(cfg.registration.T_P_Pre.matrix, g["T_P_Pre"])
+
