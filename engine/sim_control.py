@@ -4,7 +4,10 @@ The console never reaches into :class:`~engine.tracking.sim_or.SimOR`; its slide
 send these commands (any thread; the simulated OR locks its own state). The cannula is
 placed the way a surgeon describes it: the side, angles from the plan's entry (lateral and
 caudal, DESIGN.md's S2AI priors), an offset of the entry point on the dorsal surface, and
-the depth along the axis — the geometry is computed here, not in the widget.
+the depth along the axis — the geometry is computed here, not in the widget. The lab
+fixtures (``engine.tracking.sim_lab``) make every set-up measurement possible in the demo:
+the calibration phantom onto its station (the table cleared) for the C-arm calibration, the
+cannula pivoted and spun in the phantom's divot for the pivot and spin calibrations.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ class SimControl:
         self._sim = sim_or
         self.plans = dict(plans or {})
         self._drilling = False
+        self._held = (0.0, 0.0)              # the cannula's tilt and azimuth in the divot
 
     def carm_joints(self) -> CArmJoints:
         return self._sim.carm_joints()
@@ -77,3 +81,36 @@ class SimControl:
     def set_faults(self, **faults: bool) -> CommandResult:
         self._sim.set_faults(**faults)
         return CommandResult(True)
+
+    # -- the lab fixtures ------------------------------------------------------------------
+    def place_calibration_phantom(self, present: bool = True, clear_table: bool = True) -> CommandResult:
+        """The C-arm calibration phantom onto its station at the isocentre (with
+        ``clear_table`` the patient out of the beam first, as a lab calibrates), or away
+        again (``present`` False: the patient back)."""
+        if present:
+            if clear_table:
+                self._sim.set_patient_in_beam(False)
+            self._sim.place_calibration_phantom()
+        else:
+            self._sim.remove_calibration_phantom()
+            self._sim.set_patient_in_beam(True)
+        return CommandResult(True)
+
+    def set_patient_in_beam(self, present: bool) -> CommandResult:
+        self._sim.set_patient_in_beam(present)
+        return CommandResult(True)
+
+    def pivot_cannula(self, tilt_deg: float, azimuth_deg: float = 0.0, spin_deg: float = 0.0) -> CommandResult:
+        """The cannula's tip in the phantom's divot, tilted ``tilt_deg`` from vertical toward
+        ``azimuth_deg`` and turned ``spin_deg`` about its shaft (a pivot calibration's poses)."""
+        try:
+            self._sim.pivot_tool(tilt_deg, azimuth_deg, spin_deg)
+        except ValueError as exc:
+            return CommandResult(False, f"{exc}: place the calibration phantom first")
+        self._held = (float(tilt_deg), float(azimuth_deg))
+        return CommandResult(True)
+
+    def spin_cannula(self, spin_deg: float) -> CommandResult:
+        """Turn the cannula ``spin_deg`` about its shaft in the divot, at its last tilt (a spin
+        calibration's poses)."""
+        return self.pivot_cannula(*self._held, spin_deg)

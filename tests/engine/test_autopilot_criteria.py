@@ -51,7 +51,10 @@ def test_ap_on_the_view_passes_and_5_degrees_of_roll_or_tilt_fail(render):
     target = view_target("ap")
     T = source_pose(view_direction("ap"), target)
     q = cr.ap_quality(K_IMG, T, render(T), target)
-    assert q.ok and q.measures["asymmetry"] < 0.01 and q.measures["tilt_deg"] < 1e-6, q.text()
+    # the patient reference frame at the view's edge (over the left iliac wing, its titanium pin
+    # end-on) breaks the phantom's mirror symmetry a little: 0.023 on this raw mono DRR (0.007
+    # on the console's display of the polychromatic one); without it < 0.001
+    assert q.ok and q.measures["asymmetry"] < 0.03 and q.measures["tilt_deg"] < 1e-6, q.text()
     rolled = source_pose(turned(view_direction("ap"), S, 5.0), target)      # about the long axis
     q = cr.ap_quality(K_IMG, rolled, render(rolled), target)
     assert not q.ok and q.measures["asymmetry"] > cr.AP_MAX_ASYMMETRY, q.text()

@@ -117,6 +117,15 @@ def test_the_frame_is_found_and_the_rod_ball_bone_and_skin_markers_are_not(ct_wi
     assert len(found.rejected) >= 3                                   # ball, rod, bone
 
 
+def test_the_coarse_search_finds_what_the_full_grid_finds(ct_with_frame):
+    """Candidates are searched on a 1.6 x 1.6 x 1.5 mm copy (block-averaged) and measured on the
+    CT's own voxels: the same spheres within 0.01 mm as a search on the full grid."""
+    coarse, full = find_spheres(ct_with_frame, 11.5), find_spheres(ct_with_frame, 11.5, search_voxel_mm=0)
+    a = np.array(sorted(s.centre_mm for s in coarse.spheres))
+    b = np.array(sorted(s.centre_mm for s in full.spheres))
+    assert a.shape == b.shape == (4, 3) and np.abs(a - b).max() < 0.01
+
+
 def test_registration_target_error_at_the_s2ai_corridor(ct_with_frame, check_schema):
     reg = register_markers(ct_with_frame, PATIENT_MARKER)
     truth = default_frame_pose().inverse()

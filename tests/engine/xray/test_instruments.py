@@ -163,3 +163,46 @@ def test_with_a_calibration_error_the_wire_is_off_the_trajectory_by_it(cfg, phan
     off, predicted, _ = wire_offset_px(cfg, phantom, 1.7)
     assert abs(predicted) > 1.5                                    # the error falls across the wire here
     assert off == pytest.approx(predicted, abs=0.5), (off, predicted)
+
+
+def test_an_aluminium_ball_in_air_attenuates_as_the_physics_says():
+    """The calibration phantom's sphere: at the pixel whose ray passes through its centre the
+    chord is its diameter (the 3x3 sub-pixel rays pass <= 0.24 mm off it: 2 sqrt(r² - d²));
+    the value is the exact polychromatic sum for that much aluminium; far off it, nothing."""
+    from engine.xray.instruments import Ball
+
+    poly = PolyModel.for_kvp(90)
+    K = intrinsics(1000.0, 31.0, 31.0)
+    T = look_at([0, 0, -500.0], [0, 0, 0], up_hint=[0, -1, 0])
+    ball = Ball((0.0, 0.0, 100.0), 5.75, "aluminium", 2.70)        # 600 mm from the source
+    out = add_instruments(np.zeros((64, 64), np.float32), np.zeros((2, 64, 64), np.float32), T, K,
+                          InstrumentScene(balls=(ball,)), poly)
+    mu = mass_attenuation("aluminium", poly.spectrum.energies_kev)
+    offs = np.array([-1, 0, 1]) / 3 / 1000.0 * 600.0               # sub-pixel ray offsets at the ball (mm)
+    d2 = (offs[:, None] ** 2 + offs[None, :] ** 2).ravel()
+    L = np.mean(2 * np.sqrt(5.75 ** 2 - d2)) / 10 * 2.70            # g/cm², the mean sub-pixel chord
+    expect = -np.log(np.sum(poly.weights * np.exp(-mu * L)) / poly.weights.sum())
+    assert out[31, 31] == pytest.approx(expect, rel=1e-4)
+    r_px = 1000.0 * 5.75 / 600.0                                   # the shadow's radius: ~9.6 px
+    assert out[31, 31 + int(r_px) + 2] == 0.0 and out[31, 31 + int(r_px) - 2] > 0.0
+    assert 0.5 < expect < 1.5                                      # 11.5 mm of aluminium
+
+
+def test_without_the_patient_a_shot_shows_the_instruments_in_air(cfg):
+    """The table cleared: the renderer never asks the projector (the patient is absent) and a
+    noise-free shot is the instruments on a zero background."""
+    from engine.xray.instruments import Ball
+
+    class NoProjector:                     # fails if the patient were rendered
+        poly = PolyModel.for_kvp(90)
+        volume = materials = None
+
+        def render(self, *a, **k):
+            raise AssertionError("the patient is not on the table")
+
+    render = make_drr_renderer(NoProjector(), photons_per_pixel=1e12, electronic_sigma=0.0)
+    K = intrinsics(1000.0, 31.0, 31.0)
+    T = look_at([0, 0, -500.0], [0, 0, 0], up_hint=[0, -1, 0])
+    scene = InstrumentScene(balls=(Ball((0.0, 0.0, 100.0), 5.75, "aluminium", 2.70),), patient=False)
+    img = render(T, K, 64, 64, np.random.default_rng(0), scene)
+    assert abs(img[0, 0]) < 1e-3 and img[31, 31] > 0.5
