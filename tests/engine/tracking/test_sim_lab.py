@@ -12,11 +12,8 @@ from engine.tracking.sim_or import SimOR
 
 
 def run(sim, clock, seconds, step=0.01):
-    out = []
-    for _ in range(int(round(seconds / step))):
-        clock.advance(step)
-        out += sim.poll()
-    return out
+    """The samples polled while the clock moves on ``seconds`` in steps."""
+    return [s for _ in range(int(round(seconds / step))) for s in (clock.advance(step), sim.poll())[1]]
 
 
 def test_the_phantom_is_tracked_only_while_placed_and_leaves_the_others_samples_alone(cfg, clock):
