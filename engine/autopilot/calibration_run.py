@@ -26,6 +26,7 @@ AutopilotError when a step cannot be done. Runs on the calling thread.
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict
 
 import numpy as np
@@ -59,7 +60,15 @@ class LabSetup:
     def _record(self, event: str, **extra) -> None:
         self.log.append({"t": round(self.op.now(), 3), "event": event, "side": None, "view": "setup", **extra})
 
+    def _snap(self, label: str) -> None:
+        """A screenshot when the operator takes them (the console's)."""
+        snap = getattr(self.op, "screenshot", None)
+        if snap is not None:
+            snap("setup", label)
+
     def run(self) -> dict:
+        """The whole set-up; ``wall_s`` in the result is the real time it took."""
+        t0, t_sim = time.perf_counter(), self.op.now()
         sim = self.sim
         sim.set_patient_in_beam(False)
         sim.set_tool_pose(ASIDE_S, (0.0, 0.0, -1.0), frame="S")
@@ -73,7 +82,8 @@ class LabSetup:
             sim.set_patient_in_beam(True)
         self.op.elapse(MOVE_S)
         reg = self.registration()
-        return {"event": "setup", "carm": carm, "tool": tool, "registration": reg}
+        return {"event": "setup", "carm": carm, "tool": tool, "registration": reg,
+                "simulated_s": round(self.op.now() - t_sim, 3), "wall_s": round(time.perf_counter() - t0, 3)}
 
     # -- the C-arm -------------------------------------------------------------------------
     def _shoot(self, name: str) -> dict:
@@ -118,6 +128,8 @@ class LabSetup:
                 self._record("calibration_shot", shot=shot["id"], name=name, orbital=round(float(j[0]), 2),
                              angular=round(float(j[1]), 2), usable=why is None, reason=why)
                 ids.append(shot["id"])
+                if n == 1 and attempt == 0:
+                    self._snap("calibration-shot")
                 if why is None:
                     break
                 cal.remove_shot(name)
@@ -130,6 +142,7 @@ class LabSetup:
                              rms_mm_iso=out["rms_mm_iso"], shots_used=out["shots_used"], shots=ids,
                              c_arm_model=self.cfg.carm.name)
         self.stack.apply_calibration("carm", {"T_C_Source": res.T_C_Source}, record)
+        self._snap("carm-calibrated")
         summary = {"T_C_Source": out["T_C_Source"], "rms_px": out["rms_px"], "rms_mm_iso": out["rms_mm_iso"],
                    "std_mm": out["std_mm"], "std_deg": out["std_deg"], "shots_used": out["shots_used"],
                    "exposures": len(ids), "shot_ids": ids, "shots": out["shots"],
@@ -184,6 +197,7 @@ class LabSetup:
         self.stack.apply_calibration("tool", {"tip_mm": piv.tip_mm, "n_tool": spin.n_tool}, record)
         self.op.tool = Tool(piv.tip_mm, spin.n_tool)
         self._record("cannula_calibrated", **{k: summary[k] for k in ("pivot_rms_mm", "check_error_mm")})
+        self._snap("cannula-calibrated")
         return {**summary, "truth": tool_truth(self.sim, piv.tip_mm, spin.n_tool)}
 
     # -- the registration ------------------------------------------------------------------
@@ -200,6 +214,7 @@ class LabSetup:
         if not info.known:
             raise AutopilotError(f"registration: {d.get('error', 'not known')}")
         self._record("registered", method=info.method, fre_mm=d.get("fre_mm"))
+        self._snap("registered")
         return {"method": info.method, "made": made, "fre_mm": d.get("fre_mm"), "spheres": d.get("spheres"),
                 "marker_sha256": d.get("marker_sha256"), "warnings": d.get("warnings", []),
                 "T_P_Pre": info.T_P_Pre.to_list(),

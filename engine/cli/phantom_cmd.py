@@ -10,7 +10,8 @@ from engine.cli import UsageError
 
 def add_arguments(p):
     p.add_argument("--out", required=True, metavar="CT.nii.gz",
-                   help="output NIfTI; CT.plans.json and CT.<side>.mrk.json are written beside it")
+                   help="output NIfTI; CT.plans.json, CT.<side>.mrk.json and the reference frame's "
+                        "CT.marker.json (for register-markers) are written beside it")
     p.add_argument("--voxel", type=float, default=None, metavar="MM",
                    help="voxel size in mm (default: the config's ct.phantom_voxel_mm)")
     p.add_argument("--json", action="store_true", help="print the written paths as JSON")
@@ -29,7 +30,7 @@ def run(args) -> int:
     from engine.staged_files import OutputPathError, check_target
 
     try:
-        for p in phantom_paths(out).values():       # all four refused up front, before building
+        for p in phantom_paths(out).values():       # all refused up front, before building
             check_target(p, "--out")
     except OutputPathError as exc:
         raise UsageError(str(exc)) from None

@@ -131,17 +131,20 @@ def _stem(path: Path) -> Path:
 
 
 def phantom_paths(out_path) -> dict[str, Path]:
-    """Where ``write_phantom`` writes: ``{"ct", "plans", "left", "right"}`` -> paths."""
+    """Where ``write_phantom`` writes: ``{"ct", "plans", "left", "right", "marker"}`` -> paths
+    (``marker``: the reference frame's MARKER.json, for ``register-markers``)."""
     out = Path(out_path)
     stem = _stem(out)
     return {"ct": out, "plans": Path(f"{stem}.plans.json"),
-            "left": Path(f"{stem}.left.mrk.json"), "right": Path(f"{stem}.right.mrk.json")}
+            "left": Path(f"{stem}.left.mrk.json"), "right": Path(f"{stem}.right.mrk.json"),
+            "marker": Path(f"{stem}.marker.json")}
 
 
 def write_phantom(out_path, voxel_mm: float = 1.0) -> dict[str, Path]:
-    """Write the CT (NIfTI), ``<stem>.plans.json`` and ``<stem>.{left,right}.mrk.json``.
+    """Write the CT (NIfTI), ``<stem>.plans.json``, ``<stem>.{left,right}.mrk.json`` and the
+    reference frame's ``<stem>.marker.json`` (``register-markers --marker``).
 
-    All four or none: each is written to a temporary beside it and renamed only when all
+    All five or none: each is written to a temporary beside it and renamed only when all
     are written. Returns ``phantom_paths(out_path)``. Parent folders are created.
     """
     from engine.ct.io import save_nifti
@@ -156,6 +159,7 @@ def write_phantom(out_path, voxel_mm: float = 1.0) -> dict[str, Path]:
         for side in ("left", "right"):
             mrk = line_markup(f"S2AI {side}", plans[side]["entry"], plans[side]["target"])
             write_json(staged.temp(paths[side]), mrk)
+        write_json(staged.temp(paths["marker"]), PATIENT_MARKER)
         staged.commit()
     return paths
 

@@ -44,7 +44,7 @@ def test_phantom_writes_ct_and_plans_that_load_back(phantom_files):
     from engine.ct.phantom import build_phantom
 
     out, files = phantom_files
-    assert set(files) == {"ct", "plans", "left", "right"} and all(p.exists() for p in files.values())
+    assert set(files) == {"ct", "plans", "left", "right", "marker"} and all(p.exists() for p in files.values())
     vol, plans = build_phantom(2.0)
     img = nib.load(str(out))
     assert np.array_equal(np.asarray(img.dataobj), vol.hu)
@@ -58,6 +58,20 @@ def test_phantom_writes_ct_and_plans_that_load_back(phantom_files):
         assert written[side]["clearance_mm"] > 0
     mk = json.loads(files["left"].read_text())
     assert mk["markups"][0]["type"] == "Line" and mk["markups"][0]["coordinateSystem"] == "LPS"
+
+
+def test_the_phantom_registers_to_its_reference_frame_with_register_markers(phantom_files, tmp_path):
+    """As the demo does when the CT loads: the written CT and its marker.json give the pose the
+    frame was drawn at (engine.ct.phantom.REFERENCE_FRAME_POSE)."""
+    from engine.ct.phantom import REFERENCE_FRAME_POSE
+    from engine.geometry import RigidTransform, pose_distance
+
+    out, files = phantom_files
+    r = run("register-markers", "--ct", out, "--marker", files["marker"], "--out", tmp_path / "REG.yaml", "--json")
+    assert r.returncode == 0, r.stderr
+    reg = json.loads(r.stdout)
+    mm, deg = pose_distance(RigidTransform(np.asarray(reg["T_P_Pre"])), REFERENCE_FRAME_POSE.inverse())
+    assert mm < 0.1 and deg < 0.05 and reg["fre_mm"] < 0.1 and len(reg["spheres"]) == 4
 
 
 def test_phantom_bad_output_name_is_exit_2(tmp_path):

@@ -257,7 +257,8 @@ def test_view_helpers():
 def test_write_phantom_files(tmp_path):
     paths = write_phantom(tmp_path / "p.nii.gz", voxel_mm=4.0)
     assert paths == {"ct": tmp_path / "p.nii.gz", "plans": tmp_path / "p.plans.json",
-                     "left": tmp_path / "p.left.mrk.json", "right": tmp_path / "p.right.mrk.json"}
+                     "left": tmp_path / "p.left.mrk.json", "right": tmp_path / "p.right.mrk.json",
+                     "marker": tmp_path / "p.marker.json"}
     assert all(p.is_file() for p in paths.values())
     assert sorted(f.name for f in tmp_path.iterdir()) == sorted(p.name for p in paths.values())
     plans = json.loads(paths["plans"].read_text())
