@@ -81,6 +81,8 @@ def prepare(cfg: Config, out, sides: Sequence[str]):
     out = Path(out).expanduser()
     session_dir = check_out(out)
     ct = load_configured_ct(cfg)
+    if ct.registration is not None and not ct.registration.known:     # state markers, no frame found
+        raise AutopilotSetupError(f"autopilot needs a registered CT: {ct.registration.details.get('error')}")
     if not ct.plans or any(s not in ct.plans for s in sides):
         raise AutopilotSetupError(f"autopilot needs S2AI plans for {', '.join(sides)} beside the CT "
                                   f"({ct.label} has none): use the built-in phantom")

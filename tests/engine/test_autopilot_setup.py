@@ -87,3 +87,21 @@ def test_skip_setup_reaches_the_run(monkeypatch, cfg, tmp_path):
         args = p.parse_args(["--out", str(tmp_path / f"o{want}"), "--headless", *flag])
         args.cfg = dataclasses.replace(cfg)
         assert autopilot_cmd.run(args) == 0 and seen["calibrate"] is want
+
+
+def test_a_ct_without_the_frame_is_refused_before_anything_is_written(cfg, tmp_path):
+    import json
+
+    from engine.autopilot.runner import AutopilotSetupError, prepare
+    from engine.ct.io import save_nifti
+    from engine.ct.phantom import ground_truth_plans
+    from engine.ct.phantom_build import assemble
+    from engine.ct.volume import Volume
+
+    hu, aff = assemble(4.0)                                   # the anatomy without the frame
+    save_nifti(Volume(hu, aff), tmp_path / "ct.nii.gz")
+    (tmp_path / "ct.plans.json").write_text(json.dumps(ground_truth_plans()))
+    c = dataclasses.replace(cfg, ct=dataclasses.replace(cfg.ct, path=str(tmp_path / "ct.nii.gz")))
+    with pytest.raises(AutopilotSetupError, match="needs a registered CT: register-markers: 0 sphere"):
+        prepare(c, tmp_path / "out", ("left",))
+    assert not (tmp_path / "out").exists()
