@@ -210,8 +210,9 @@ class Procedure:
         cfg = arg["cfg"]
         self.cfg = self.live.cfg = cfg
         self.live.tool = Tool(cfg.tool.tip_mm, cfg.tool.n_tool)
-        self.session.note_calibration(arg["section"], arg["method"], arg["values"], arg["record"], arg["sha256"])
-        self._publish(MessageEvent(self.clock(), "info", f"{arg['section']} calibration in use ({arg['method']})"))
+        self.session.note_calibration(arg["kind"], arg["path"], arg["sha256"], arg["values"], arg["record"])
+        self._publish(MessageEvent(self.clock(), "info", f"{arg['kind']} calibration in use "
+                                                         f"({arg['record'].get('method', '')})"))
 
     # -- capture and its questions -------------------------------------------------------
     def _capture(self, meta: dict) -> None:
@@ -219,8 +220,7 @@ class Procedure:
             self._publish(MessageEvent(self.clock(), "warn",
                                        f"exposures come from the C-arm ({self.xray.name}); take the X-ray there"))
             return
-        calibration = meta.get("purpose") == "calibration"     # side-less: nothing to ask
-        question = None if calibration else self._question_before_capture(meta)
+        question = self._question_before_capture(meta)
         if question is not None:
             self._confirm = question
             self._publish_state()
@@ -232,6 +232,8 @@ class Procedure:
         """What must be answered before this exposure: the side (none selected yet) or a
         cannula on the other side than the selected one. None: shoot."""
         confirmed = set(meta.get("confirmed", ()))
+        if meta.get("purpose") == "calibration":
+            return None                          # a calibration shot belongs to no side
         wf = self.session.workflow
         if wf.active is None and "side" not in confirmed:
             return self._ask("choose_side", "No side is selected. Which side is this X-ray for?",
@@ -276,9 +278,8 @@ class Procedure:
     def _record(self, img) -> None:
         from engine.session import SessionWriteError
 
-        purpose = "calibration" if img.meta.get("purpose") == "calibration" else None
         m = self.cfg.markers
-        poses = shot_poses(self.states, img.t_exposure, self.cfg, (m.tool, m.calibration) if purpose else None)
+        poses = shot_poses(self.states, img.t_exposure, self.cfg, extra_markers=(m.tool, m.calibration))
         warnings = list(img.warnings)
         if img.meta.get("patient"):
             w = self.session.check_patient(img.meta["patient"])
@@ -294,7 +295,7 @@ class Procedure:
                 img.image, img.K, poses.T_P_source, tracker,
                 flags={"moved": poses.moved, "stale": poses.stale},
                 timestamps={"exposure": img.t_exposure, "utc": time.time()},
-                exposure_s=img.exposure_s, purpose=purpose,
+                exposure_s=img.exposure_s, purpose=img.meta.get("purpose"),
                 source_meta=json_safe({**{k: v for k, v in img.meta.items() if k != "patient"},
                                        "warnings": warnings}))
         except SessionWriteError as exc:
@@ -304,7 +305,7 @@ class Procedure:
         ev = self._shot_event(rec.shot_id, rec.tag, img.image, img.K, poses.T_P_source, poses.overlay_ok,
                               poses.reasons, img.t_exposure, img.meta.get("fov_circle_px"), tuple(warnings))
         self._publish(ev)
-        if poses.reasons and purpose is None:       # a calibration shot carries no overlay
+        if poses.reasons and img.meta.get("purpose") != "calibration":     # it carries no overlay
             self._publish(MessageEvent(self.clock(), "warn", "shot flagged, no overlay: " + "; ".join(poses.reasons)))
         for w in warnings:
             self._publish(MessageEvent(self.clock(), "warn", f"shot {rec.shot_id}: {w}"))

@@ -3,9 +3,9 @@
 - ``registration``: the last registration set while running (``method``, ``fre_mm`` and the
   marker definition's SHA-256 for ``markers``, or the ``error`` when it failed), or None when
   the session ran on the config's (then see ``session.config_sha256``);
-- ``calibrations``: each C-arm or cannula calibration put in use while running, in order
-  (section, method, SHA-256, and the errors its record gives: reprojection px / mm at the
-  isocentre, pivot RMS, spin RMS, divot check).
+- ``calibrations``: each calibration accepted while running, in order (kind, file, method,
+  SHA-256, and the errors its record gives: reprojection px / mm at the isocentre, pivot
+  RMS, spin RMS, divot check).
 The calibration files a session started with are in ``session.calibration_sha256``. Pure;
 any thread.
 """
@@ -24,8 +24,8 @@ def setup_section(session) -> dict:
         d = last.get("details") or {}
         reg = {"method": last.get("method"), "known": last.get("T_P_Pre") is not None,
                **{k: d[k] for k in ("fre_mm", "marker_sha256", "error", "warnings") if k in d}}
-    cals = [{"section": c.get("section"), "method": c.get("method"), "sha256": c.get("sha256"),
-             **{k: v for k, v in (c.get("record") or {}).items() if k in ERROR_KEYS}}
+    cals = [{"kind": c.get("kind"), "file": c.get("file") or None, "method": (c.get("record") or {}).get("method"),
+             "sha256": c.get("sha256"), **{k: v for k, v in (c.get("record") or {}).items() if k in ERROR_KEYS}}
             for c in getattr(session, "calibrations", [])]
     return {"registration": reg, "calibrations": cals}
 
@@ -42,5 +42,5 @@ def format_setup_lines(setup: dict) -> list[str]:
             lines.append(f"registration: {reg['method']}, not known ({reg.get('error', 'no result')})")
     for c in setup.get("calibrations", []):
         errs = ", ".join(f"{k} {v:g}" for k, v in c.items() if k in ERROR_KEYS and isinstance(v, (int, float)))
-        lines.append(f"calibration in use: {c['section']} ({c['method']}){': ' + errs if errs else ''}")
+        lines.append(f"calibration in use: {c['kind']} ({c['method']}){': ' + errs if errs else ''}")
     return lines

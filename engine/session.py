@@ -11,8 +11,7 @@ what was written stays; reopen the session once the disk is fixed.
 Journal records (one JSON object a line; ``seq``, ``t`` = session seconds, ``utc``):
 ``capture`` {shot, tag, exposure_s[, recovered]}, ``action`` {action, arg},
 ``assessment`` {side, max_safe_diameter_mm: {"60": d, "90": d}}, ``overlay`` {shot, points},
-``registration`` {method, T_P_Pre, details}, ``calibration`` {section, method, values,
-record, sha256} (a C-arm or tool calibration put in use while running),
+``registration`` {method, T_P_Pre, details}, ``calibration`` {kind, file, sha256, values, record},
 ``resumed`` {software_version}, ``closed``. Session time runs on ``clock`` (monotonic) and
 continues after a resume from the last journaled time (the crash gap is not counted).
 
@@ -216,16 +215,12 @@ class Session(RecordedSession, NamedActions):
         self.registrations.append({k: rec[k] for k in ("method", "T_P_Pre", "details")})
         self._log.info("registration set: method %s", method)
 
-    def note_calibration(self, section: str, method: str, values: Mapping, record: Mapping,
-                         sha256: str) -> None:
-        """Journal a calibration put in use while running: ``section`` ("carm" | "tool"), the
-        values now used (JSON-able), the measurement's record (errors, inputs) and the SHA-256
-        of the values and record (what a calibration file of them would be checked by)."""
-        rec = {"type": "calibration", "section": str(section), "method": str(method),
-               "values": dict(values), "record": dict(record), "sha256": str(sha256)}
-        self._write(rec)
-        self.calibrations.append({k: rec[k] for k in ("section", "method", "values", "record", "sha256")})
-        self._log.info("calibration in use: %s (%s)", section, method)
+    def note_calibration(self, kind: str, path, sha256: str, values: Mapping, record: Mapping) -> None:
+        """Journal a calibration accepted while running (``kind`` carm | tool | registration):
+        the file written, its hash, the values and their record (method, errors, date)."""
+        self._write({"type": "calibration", "kind": str(kind), "file": str(path), "sha256": sha256,
+                     "values": dict(values), "record": dict(record)})
+        self._log.info("calibration accepted: %s (%s)", kind, sha256[:12])
 
     def check_patient(self, identity: Mapping) -> Optional[str]:
         """Compare an input's patient identity with the session's (``patient.json``, written

@@ -64,7 +64,7 @@ class RecordedSession:
         self.problems: list[str] = []
         self.assessments: dict[str, dict[str, float]] = {}
         self.registrations: list[dict] = []      # registrations made while running, in order
-        self.calibrations: list[dict] = []       # set-up measurements put in use while running
+        self.calibrations: list[dict] = []       # calibrations accepted while running, in order
         self.shots_on_disk: list[str] = []
         self.missing_on_disk: list[str] = []
         self.closed_cleanly = False
@@ -115,11 +115,10 @@ class RecordedSession:
             self.workflow.do(rec["action"], rec.get("arg"))
         elif kind == "assessment":
             self.assessments[rec["side"]] = {str(k): float(v) for k, v in rec["max_safe_diameter_mm"].items()}
+        elif kind == "calibration":
+            self.calibrations.append({k: rec.get(k) for k in ("t", "utc", "kind", "file", "sha256", "record")})
         elif kind == "registration":
             self.registrations.append({k: rec.get(k) for k in ("t", "utc", "method", "T_P_Pre", "details")})
-        elif kind == "calibration":
-            self.calibrations.append({k: rec.get(k) for k in ("t", "utc", "section", "method", "values",
-                                                             "record", "sha256")})
         elif kind in ("overlay", "resumed", "closed"):
             self.closed_cleanly = kind == "closed"
         else:

@@ -52,6 +52,11 @@ class Stack:
     _detach: Callable[[], None] = lambda: None
 
     @property
+    def sim_truth(self) -> Optional[dict]:
+        """The simulated OR's truth (``build_stack(sim_truth=...)`` keeps it in a new stack)."""
+        return self.tracking.truth() if self.sim is not None else None
+
+    @property
     def sim_or(self):
         """The simulated OR itself (test rig and autopilot only; the console uses ``sim``)."""
         return self.tracking if self.sim is not None else None
@@ -71,37 +76,52 @@ class Stack:
             raise
         self._started = True
 
-    def apply_calibration(self, section: str, values: dict, record: dict) -> Config:
+    def apply_calibration(self, section: str, values: dict, record: dict, path=None,
+                          command: str = "console") -> Config:
         """Put a set-up measurement in use while running (a wizard's accepted result, the
         autopilot's lab step): ``section`` "carm" with ``{"T_C_Source": RigidTransform}`` or
         "tool" with ``{"tip_mm": xyz[, "n_tool": xyz]}``; ``record`` its facts (``method``
-        and the errors). The engine (preview, tool), the procedure (each later shot's poses,
-        the overlays) and ``stack.cfg`` use it from now on and the session journals values,
-        record and their SHA-256. The simulated OR is not changed: a calibration changes what
-        the console believes, not the device. Returns the new config. Any thread."""
+        and the errors); ``path``: save it there as a calibration file too (SOURCE.yaml /
+        TOOL.yaml, ``engine.calibration.files``; its header names ``command`` as the writer).
+        The engine (preview, tool), the procedure
+        (each later shot's poses, the overlays) and ``stack.cfg`` use it from now on; the
+        session journals it (``note_calibration``: the file, its SHA-256 — of the values and
+        record when not saved —, the values, the record). The simulated OR is not changed: a
+        calibration changes what the console believes, not the device. Returns the new
+        config. Raises ValueError for another section or values. Any thread."""
         import dataclasses
         import hashlib
         import json
 
-        from engine.calibration.files import plain
+        from engine.calibration.files import base_record, plain, write_calibration_file
         from engine.kinematics import Tool
 
         if section == "carm" and set(values) == {"T_C_Source"}:
             T = values["T_C_Source"]
             cfg = dataclasses.replace(self.cfg, carm=dataclasses.replace(self.cfg.carm, T_C_Source=T))
-            self.engine.set_calibration(T_C_Source=T)
         elif section == "tool" and {"tip_mm"} <= set(values) <= {"tip_mm", "n_tool"}:
             tool = {k: tuple(float(x) for x in v) for k, v in values.items()}
             cfg = dataclasses.replace(self.cfg, tool=dataclasses.replace(self.cfg.tool, **tool))
-            self.engine.set_calibration(tool=Tool(cfg.tool.tip_mm, cfg.tool.n_tool))
         else:
             raise ValueError(f"apply_calibration: {section!r} with {sorted(values)} is not a carm "
                              f"{{T_C_Source}} or tool {{tip_mm[, n_tool]}} calibration")
+        if not record.get("method"):
+            raise ValueError("apply_calibration: the record must name its method")
+        record = {**base_record(str(record["method"])), **record}     # date and software version
         facts = {"values": plain(values), "record": plain(dict(record))}
-        sha = hashlib.sha256(json.dumps({section: facts}, sort_keys=True).encode()).hexdigest()
+        if path is not None:
+            what = {"carm": "C-arm source calibration", "tool": "Cannula pivot and spin calibration"}[section]
+            path = write_calibration_file(path, section, values, record, what=what, command=command)
+            sha = hashlib.sha256(path.read_bytes()).hexdigest()
+        else:
+            sha = hashlib.sha256(json.dumps({section: facts}, sort_keys=True).encode()).hexdigest()
+        if section == "carm":
+            self.engine.set_calibration(T_C_Source=cfg.carm.T_C_Source)
+        else:
+            self.engine.set_calibration(tool=Tool(cfg.tool.tip_mm, cfg.tool.n_tool))
         self.cfg = cfg
-        self.procedure.do("_calibration", {"cfg": cfg, "section": section, "method": str(record.get("method", "")),
-                                           **facts, "sha256": sha})
+        self.procedure.do("_calibration", {"cfg": cfg, "kind": section, "path": "" if path is None else str(path),
+                                           "sha256": sha, **facts})
         return cfg
 
     def stop(self) -> None:
@@ -179,10 +199,12 @@ def _shared_clock_offset(cfg: Config, tracking):
 
 def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
                 clock: Callable[[], float] = time.monotonic, resume: bool = False,
-                ct: Optional[LoadedCT] = None) -> Stack:
+                ct: Optional[LoadedCT] = None, sim_truth: Optional[dict] = None) -> Stack:
     """Everything for ``cfg``; ``session_folder`` None makes a new one under ``session.folder``.
     ``resume`` opens an existing session folder instead of creating it. ``clock`` (seconds)
-    drives every part, the session's timers included (the autopilot passes a simulated one)."""
+    drives every part, the session's timers included (the autopilot passes a simulated one).
+    ``sim_truth``: the simulated OR's truth to keep (``stack.sim_truth`` of the stack this one
+    replaces, e.g. after a calibration changed ``cfg``; default: from ``cfg`` and the CT)."""
     from engine.drr import Projector
     from engine.procedure import Procedure
     from engine.procedure_live import midline_x
@@ -204,8 +226,8 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     projector = Projector(vol, backend=cfg.drr.backend, threads=cfg.threads.numba, mode=cfg.drr.mode,
                           step_mm=cfg.drr.step_mm, kvp=cfg.drr.kvp)
     lock = threading.Lock()
-    tracking = open_source(None, cfg, clock=clock, ct_center_pre=vol.center_lps(),
-                           T_P_Pre_true=simulated_patient_marker(ct))
+    truth = {"T_P_Pre_true": simulated_patient_marker(ct), **(sim_truth or {})}
+    tracking = open_source(None, cfg, clock=clock, ct_center_pre=vol.center_lps(), sim_truth=truth)
     sim = SimControl(tracking, ct.plans) if cfg.tracking.source == "sim" else None
     registration = initial_registration(cfg, session, clock, ct)
     engine = Engine.from_config(cfg, tracking, renderer=make_preview_renderer(projector, cfg, lock),

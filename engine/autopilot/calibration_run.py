@@ -16,10 +16,13 @@ registration — each measured in the simulated OR, put in use, and compared wit
    per pose, as a wizard records them.
 4. The patient back on the table. **Registration**: the one made from the CT's reference
    frame when the CT loaded (``registration.state: markers``), else made now the same way.
-Each result is put in use (``Stack.apply_calibration``, ``stack.registration``) and the
-operator's tool follows. Errors against the simulated truth: :mod:`.calibration_truth`.
+Each result is put in use (``Stack.apply_calibration``, ``stack.registration``; journaled)
+and the operator's tool follows; with ``files_dir`` each is saved there too, as a lab keeps
+them (``SOURCE.yaml``, ``TOOL.yaml``, ``REG.yaml``: a config loads them). Errors against the
+simulated truth: :mod:`.calibration_truth`.
 
-``LabSetup(op, seed).run()`` returns the ``setup`` dict for autopilot.json and fills ``log``.
+``LabSetup(op, seed, files_dir).run()`` returns the ``setup`` dict for autopilot.json and
+fills ``log``.
 The operator must carry its stack (HeadlessOperator, ConsoleOperator). Raises
 AutopilotError when a step cannot be done. Runs on the calling thread.
 """
@@ -28,13 +31,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
 from engine.autopilot.calibration_truth import carm_truth, registration_truth, tool_truth
 from engine.autopilot.operator import AutopilotError
 from engine.calibration import CalibrationError
-from engine.calibration.files import base_record
+from engine.calibration.files import base_record, write_calibration_file
 from engine.kinematics import Tool
 from engine.tracking.carm_kinematics import CArmJoints
 
@@ -46,16 +50,26 @@ SPIN_POSES, SPIN_DEG, SPIN_TILT_DEG = 30, 160.0, 10.0
 CHECK_POSES = 10
 MOVE_S, SHOT_S, POSE_S = 8.0, 3.0, 0.1      # modelled: a C-arm move, an exposure and look, a tool pose
 ASIDE_S = (0.0, -700.0, 1300.0)             # room point where the cannula waits, out of every beam
+SOURCE = "simulated OR (autopilot)"
 
 
 class LabSetup:
     """The set-up on ``op`` (an operator with ``stack``); ``seed`` draws the assistant's jitter."""
 
-    def __init__(self, op, seed: int = 0):
+    def __init__(self, op, seed: int = 0, files_dir=None):
         self.op, self.stack, self.sim = op, op.stack, op.stack.sim_or
         self.cfg = op.stack.cfg
         self.rng = np.random.default_rng([int(seed), 0x1AB])
+        self.dir = None if files_dir is None else Path(files_dir)
+        self.files: dict[str, str] = {}
         self.log: list[dict] = []
+
+    def _file(self, kind: str, name: str):
+        if self.dir is None:
+            return None
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.files[kind] = str(self.dir / name)
+        return self.dir / name
 
     def _record(self, event: str, **extra) -> None:
         self.log.append({"t": round(self.op.now(), 3), "event": event, "side": None, "view": "setup", **extra})
@@ -82,7 +96,7 @@ class LabSetup:
             sim.set_patient_in_beam(True)
         self.op.elapse(MOVE_S)
         reg = self.registration()
-        return {"event": "setup", "carm": carm, "tool": tool, "registration": reg,
+        return {"event": "setup", "carm": carm, "tool": tool, "registration": reg, "files": dict(self.files),
                 "simulated_s": round(self.op.now() - t_sim, 3), "wall_s": round(time.perf_counter() - t0, 3)}
 
     # -- the C-arm -------------------------------------------------------------------------
@@ -138,10 +152,11 @@ class LabSetup:
         except CalibrationError as exc:
             raise AutopilotError(f"C-arm calibration: {exc.reason}") from None
         out = res.to_json()
-        record = base_record("calibrate-carm (autopilot, simulated OR)", rms_px=out["rms_px"],
-                             rms_mm_iso=out["rms_mm_iso"], shots_used=out["shots_used"], shots=ids,
-                             c_arm_model=self.cfg.carm.name)
-        self.stack.apply_calibration("carm", {"T_C_Source": res.T_C_Source}, record)
+        record = base_record("calibrate-carm", source=SOURCE, rms_px=out["rms_px"], rms_mm_iso=out["rms_mm_iso"],
+                             shots_used=out["shots_used"], shots=ids, c_arm_model=self.cfg.carm.name,
+                             image_px=int(res.image_shape[1]))
+        self.stack.apply_calibration("carm", {"T_C_Source": res.T_C_Source}, record,
+                                     self._file("carm", "SOURCE.yaml"), command="autopilot")
         self._snap("carm-calibrated")
         summary = {"T_C_Source": out["T_C_Source"], "rms_px": out["rms_px"], "rms_mm_iso": out["rms_mm_iso"],
                    "std_mm": out["std_mm"], "std_deg": out["std_deg"], "shots_used": out["shots_used"],
@@ -192,9 +207,10 @@ class LabSetup:
                    "spin_rms_deg": round(spin.rms_deg, 4), "spin_poses": len(pc.spin_poses),
                    "check_error_mm": round(check.error_mm, 4), "check_spread_mm": round(check.spread_mm, 4),
                    "check_poses": check.n}
-        record = base_record("calibrate-pivot (autopilot, simulated OR)", **{k: summary[k] for k in (
+        record = base_record("calibrate-pivot", source=SOURCE, tool=self.cfg.tool.name, **{k: summary[k] for k in (
             "pivot_rms_mm", "pivot_poses", "spin_rms_deg", "check_error_mm")})
-        self.stack.apply_calibration("tool", {"tip_mm": piv.tip_mm, "n_tool": spin.n_tool}, record)
+        self.stack.apply_calibration("tool", {"tip_mm": piv.tip_mm, "n_tool": spin.n_tool}, record,
+                                     self._file("tool", "TOOL.yaml"), command="autopilot")
         self.op.tool = Tool(piv.tip_mm, spin.n_tool)
         self._record("cannula_calibrated", **{k: summary[k] for k in ("pivot_rms_mm", "check_error_mm")})
         self._snap("cannula-calibrated")
@@ -213,6 +229,12 @@ class LabSetup:
         d = dict(info.details)
         if not info.known:
             raise AutopilotError(f"registration: {d.get('error', 'not known')}")
+        path = self._file("registration", "REG.yaml")
+        if path is not None:                     # journaled as the registration it is, not again
+            write_calibration_file(path, "registration", {"state": "known", "T_P_Pre": info.T_P_Pre},
+                                   base_record("register-markers", source=SOURCE, fre_mm=d.get("fre_mm"),
+                                               marker_sha256=d.get("marker_sha256")),
+                                   what="CT-to-patient registration", command="autopilot")
         self._record("registered", method=info.method, fre_mm=d.get("fre_mm"))
         self._snap("registered")
         return {"method": info.method, "made": made, "fre_mm": d.get("fre_mm"), "spheres": d.get("spheres"),

@@ -96,13 +96,14 @@ def prepare(cfg: Config, out, sides: Sequence[str]):
 def run_script(op, plans, sides: Sequence[str], seed: int, calibrate: bool = True):
     """Run the lab set-up (unless ``calibrate`` is False) and then the procedure script on an
     operator with a stack: ``(error or None, decisions log)``; the set-up's summary is the
-    log's ``{"event": "setup", ...}`` entry (``finish`` moves it to autopilot.json's ``setup``)."""
+    log's ``{"event": "setup", ...}`` entry (``finish`` moves it to autopilot.json's ``setup``);
+    its files go to ``calibration/`` beside the session folder (``OUT/calibration``)."""
     from engine.autopilot.calibration_run import LabSetup
     from engine.autopilot.script import ProcedureScript
 
     log: list[dict] = []
     if calibrate:
-        lab = LabSetup(op, seed)
+        lab = LabSetup(op, seed, files_dir=Path(op.stack.session.folder).parent / "calibration")
         try:
             log = lab.log + [lab.run()]
         except AutopilotError as exc:
@@ -128,10 +129,7 @@ def finish(cfg: Config, out: Path, session_dir: Path, sides, seed: int, error, l
                "clock": "simulated", "simulated_s": round(simulated_s, 3), "wall_s": round(wall_s, 3),
                **extra, "setup": None, "decisions": [d for d in log if d is not setup]}
     if setup is not None:
-        from engine.autopilot.calibration_files import write_setup_files
-
         summary["setup"] = {k: v for k, v in setup.items() if k != "event"}
-        summary["setup"]["files"] = write_setup_files(out / "calibration", setup, cfg)
     _write_json(out / "report.json", report)
     _write_json(out / "autopilot.json", summary)
     return AutopilotResult(report, summary, error)

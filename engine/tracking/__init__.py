@@ -31,9 +31,9 @@ def parse_igtl(spec: str) -> tuple[str, int]:
 
 
 def open_source(spec: str | None, cfg: Config, clock: Callable[[], float] = time.monotonic,
-                ct_center_pre=(0.0, 0.0, 0.0), relative_to=None, T_P_Pre_true=None) -> TrackingSource:
+                ct_center_pre=(0.0, 0.0, 0.0), relative_to=None, sim_truth=None) -> TrackingSource:
     """A (not yet started) source for ``spec`` (default ``cfg.tracking.source``).
-    ``T_P_Pre_true``: the simulated patient marker's true registration (``sim`` only).
+    ``sim_truth``: the simulated OR's truth (``SimOR``'s keyword arguments, ``sim`` only).
 
     A relative replay path is taken from ``relative_to`` (the CLI: the working folder) or,
     by default, from the config file's folder. Raises SourceSpecError."""
@@ -41,7 +41,7 @@ def open_source(spec: str | None, cfg: Config, clock: Callable[[], float] = time
     if spec == "sim":
         from engine.tracking.sim_or import SimOR
 
-        return SimOR(cfg, clock=clock, ct_center_pre=ct_center_pre, T_P_Pre_true=T_P_Pre_true)
+        return SimOR(cfg, clock=clock, ct_center_pre=ct_center_pre, **(sim_truth or {}))
     if spec.startswith("igtl://"):
         from engine.tracking.igtl_client import IgtlClient
 

@@ -113,6 +113,17 @@ class LabFixtures:
             self._T_S_T = RigidTransform.from_rt(R, tip - R @ self.tool_tip)
             return self._T_S_T
 
+    # -- the truth the set-up measures (any thread) ----------------------------------------
+    def true_T_C_Source(self) -> RigidTransform:
+        """The device's true ``T_C_Source`` (what a perfect C-arm calibration finds)."""
+        return self.T_C_Source @ self.calibration_error
+
+    def truth(self) -> dict:
+        """This OR's truth as ``SimOR`` keyword arguments: a stack rebuilt on a calibrated
+        config passes it (``build_stack(sim_truth=...)``) so the world stays the same."""
+        return {"T_P_Pre_true": self.T_P_Pre_true, "T_C_Source_true": self.T_C_Source @ self._calibration_error0,
+                "tool_true": (tuple(self.tool_tip), tuple(self.tool_axis))}
+
     # -- for SimOR (lock held) -------------------------------------------------------------
     def _lab_tick(self, t: float, k: int) -> None:
         """The calibration marker's sample of tick ``k`` (acquired at ``t``), when placed."""

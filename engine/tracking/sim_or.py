@@ -43,13 +43,17 @@ _MAX_CATCH_UP_S = 10.0   # a clock jump longer than this skips ticks instead of 
 
 
 class SimOR(LabFixtures, TrackingSource):
-    """Simulated C-arm, patient and cannula markers; a :class:`TrackingSource`. ``T_P_Pre_true``:
-    the patient marker's true registration (default: the config's, else 150 mm above the CT
-    centre)."""
+    """Simulated C-arm, patient and cannula markers; a :class:`TrackingSource`. The truth a
+    set-up measures (default from ``cfg``, see the module doc; pass an earlier OR's
+    :meth:`truth` to keep the same world under a calibrated config): ``T_P_Pre_true`` the
+    patient marker's registration (else 150 mm above the CT centre), ``T_C_Source_true`` the
+    device's (``cfg.carm.T_C_Source`` times the calibration error), ``tool_true`` the
+    cannula's (tip, axis) as built."""
 
     def __init__(self, cfg: Config, clock: Callable[[], float] = time.monotonic,
                  ct_center_pre=(0.0, 0.0, 0.0), kinematics: CArmKinematics | None = None,
-                 T_P_Pre_true: RigidTransform | None = None):
+                 T_P_Pre_true: RigidTransform | None = None, T_C_Source_true: RigidTransform | None = None,
+                 tool_true=None):
         super().__init__(cfg.tracking.rigid_tol, name="sim")
         sim = cfg.tracking.sim
         self.clock = clock
@@ -59,14 +63,16 @@ class SimOR(LabFixtures, TrackingSource):
         self.kinematics = kinematics or CArmKinematics(source_to_isocenter_mm=cfg.carm.source_to_isocenter_mm)
         self.markers = (cfg.markers.carm, cfg.markers.patient, cfg.markers.tool)
         self.T_C_Source = cfg.carm.T_C_Source
-        self.calibration_error = calibration_error_transform(
-            cfg.xray.calibration_error_mm, cfg.carm.sdd_mm, self.kinematics.source_to_isocenter_mm, sim.seed)
+        self.calibration_error = (self.T_C_Source.inverse() @ T_C_Source_true if T_C_Source_true is not None else
+                                  calibration_error_transform(cfg.xray.calibration_error_mm, cfg.carm.sdd_mm,
+                                                              self.kinematics.source_to_isocenter_mm, sim.seed))
         self._calibration_error0, self._cfg_sim = self.calibration_error, sim
         c = np.asarray(ct_center_pre, dtype=np.float64)
         self._T_S_Pre0 = RigidTransform.from_rt(R_S_LPS, np.asarray(sim.ct_center_in_room_mm) - R_S_LPS @ c)
         self.T_P_Pre_true = (T_P_Pre_true or cfg.registration.T_P_Pre
                              or RigidTransform.from_translation(-(c + [0.0, 150.0, 60.0])))
-        self.tool_tip, self.tool_axis = np.asarray(cfg.tool.tip_mm, float), np.asarray(cfg.tool.n_tool, float)
+        tip, axis = tool_true or (cfg.tool.tip_mm, cfg.tool.n_tool)
+        self.tool_tip, self.tool_axis = np.asarray(tip, float), np.asarray(axis, float)
         self._lock = threading.RLock()
         self._rng = np.random.default_rng(sim.seed)
         self._joints = CArmJoints()
@@ -243,10 +249,6 @@ class SimOR(LabFixtures, TrackingSource):
     def believed_T_S_Source(self) -> RigidTransform:
         """What the tracking chain computes: ``T_S_C · T_C_Source`` (noise-free)."""
         return self._T_S_C() @ self.T_C_Source
-
-    def true_T_C_Source(self) -> RigidTransform:
-        """The device's true ``T_C_Source`` (what a perfect calibration finds)."""
-        return self.T_C_Source @ self.calibration_error
 
     def _T_S_C(self) -> RigidTransform:
         return self.true_T_S_Source() @ self.calibration_error.inverse() @ self.T_C_Source.inverse()

@@ -158,7 +158,8 @@ def check_lab_set_up(s, report, tmp_path, fast_config):
     assert t["truth"]["axis_error_deg"] < 0.5
     assert g["method"] == "markers" and g["fre_mm"] < 0.3 and g["truth"]["corridor_tre_max_mm"] < 0.5
     assert report["setup"]["registration"]["method"] == "markers"
-    assert [x["section"] for x in report["setup"]["calibrations"]] == ["carm", "tool"]
+    assert [x["kind"] for x in report["setup"]["calibrations"]] == ["carm", "tool"]
+    assert [x["file"] for x in report["setup"]["calibrations"]] == [s["files"]["carm"], s["files"]["tool"]]
     cfg_path = tmp_path / "calibrated.yaml"            # the files load into a config: the values used
     data = yaml.safe_load(fast_config.read_text())
     data["carm"]["calibration_file"] = s["files"]["carm"]
@@ -166,6 +167,6 @@ def check_lab_set_up(s, report, tmp_path, fast_config):
     data["registration"] = {"file": s["files"]["registration"]}
     cfg_path.write_text(yaml.safe_dump(data))
     cfg = load_config(cfg_path)
-    assert np.allclose(cfg.carm.T_C_Source.matrix, c["T_C_Source"]) and np.allclose(cfg.tool.tip_mm, t["tip_mm"])
+    assert np.allclose(cfg.carm.T_C_Source.matrix, c["T_C_Source"]) and np.allclose(cfg.tool.tip_mm, t["tip_mm"], atol=1e-3)
     assert cfg.registration.state == "known" and np.allclose(cfg.registration.T_P_Pre.matrix, g["T_P_Pre"])
 

@@ -55,18 +55,10 @@ def _setup():
                              "truth": {"corridor_tre_max_mm": 0.04, "distance_mm": 0.03, "angle_deg": 0.005}}}
 
 
-def test_the_set_up_text_and_files(cfg, tmp_path):
-    from engine.autopilot.calibration_files import write_setup_files
-    from engine.calibration.files import read_calibration_file
-
+def test_the_set_up_text():
     text = format_setup(_setup())
     assert "9 of 9 calibration shots" in text and "(the configured T_C_Source: 1.70 mm)" in text
     assert "pivot RMS 0.24 mm" in text and "FRE 0.040 mm" in text
-    files = write_setup_files(tmp_path / "cal", _setup(), cfg)
-    values, record, _ = read_calibration_file(files["tool"], "tool")
-    assert values.tip_mm == (0.0, 0.0, 250.1) and record["pivot_rms_mm"] == 0.24
-    values, record, _ = read_calibration_file(files["registration"], "registration")
-    assert record["method"] == "register-markers" and record["fre_mm"] == 0.04
 
 
 def test_skip_setup_reaches_the_run(monkeypatch, cfg, tmp_path):

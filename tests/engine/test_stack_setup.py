@@ -104,6 +104,7 @@ def test_calibration_shots_are_side_less_and_carry_the_phantom_pose(small_cfg, p
 
 
 def test_a_calibration_put_in_use_moves_every_later_shot_and_is_journaled(small_cfg, phantom4, tmp_path):
+    from engine.calibration.files import read_calibration_file
     from engine.kinematics import anchor_shot
     from engine.report import build_report
     from engine.session import Session
@@ -114,7 +115,8 @@ def test_a_calibration_put_in_use_moves_every_later_shot_and_is_journaled(small_
         true = sim.true_T_C_Source()
         with pytest.raises(ValueError, match="not a carm"):
             stack.apply_calibration("carm", {"K": np.eye(3)}, {"method": "x"})
-        new = stack.apply_calibration("carm", {"T_C_Source": true}, {"method": "test", "rms_px": 0.1})
+        new = stack.apply_calibration("carm", {"T_C_Source": true}, {"method": "test", "rms_px": 0.1},
+                                      tmp_path / "SOURCE.yaml")
         stack.apply_calibration("tool", {"tip_mm": (0.0, 0.0, 251.0)}, {"method": "test", "pivot_rms_mm": 0.2})
         assert stack.procedure.wait_until_idle(10)
         assert new.carm.T_C_Source is true and stack.engine.T_C_Source is true
@@ -132,7 +134,12 @@ def test_a_calibration_put_in_use_moves_every_later_shot_and_is_journaled(small_
         assert pose_distance(RigidTransform(ev.T_P_source), want)[0] < 0.4
         assert pose_distance(anchor_shot(sim.T_S_P(), T_S_C, sim.T_C_Source), want)[0] > 1.0
     s = Session.open(tmp_path / "s", readonly=True)
-    assert [c["section"] for c in s.calibrations] == ["carm", "tool"] and len(s.calibrations[0]["sha256"]) == 64
+    assert [c["kind"] for c in s.calibrations] == ["carm", "tool"]
+    # saved, it is a SOURCE.yaml a config loads, and the journal holds that file's hash
+    values, record, sha = read_calibration_file(tmp_path / "SOURCE.yaml", "carm")
+    assert np.allclose(values.T_C_Source.matrix, true.matrix) and record["rms_px"] == 0.1
+    assert s.calibrations[0]["file"] == str(tmp_path / "SOURCE.yaml") and s.calibrations[0]["sha256"] == sha
+    assert s.calibrations[1]["file"] == "" and len(s.calibrations[1]["sha256"]) == 64
     setup = build_report(s)["setup"]
     assert setup["registration"]["method"] == "markers"
     assert setup["calibrations"][0]["rms_px"] == 0.1 and setup["calibrations"][1]["pivot_rms_mm"] == 0.2

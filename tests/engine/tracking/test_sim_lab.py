@@ -105,3 +105,18 @@ def test_sim_control_runs_the_lab(cfg, clock):
     shaft = before.apply_vector(sim.tool_axis)
     assert np.allclose(after.apply_vector(sim.tool_axis), shaft) and np.allclose(after @ sim.tool_tip, sim.divot_S())
     assert ctl.place_calibration_phantom(False).ok and sim.patient_in_beam and sim.true_T_S_Cali() is None
+
+
+def test_the_truth_survives_a_calibrated_config(cfg, clock):
+    """A stack rebuilt on a calibrated config keeps the OR's world when given its truth: the
+    calibrated belief is then exact; without it the world would move with the belief."""
+    import dataclasses
+
+    a = SimOR(cfg, clock=clock, T_P_Pre_true=RigidTransform.from_translation([1.0, 2.0, 3.0]))
+    cal = dataclasses.replace(cfg, carm=dataclasses.replace(cfg.carm, T_C_Source=a.true_T_C_Source()),
+                              tool=dataclasses.replace(cfg.tool, tip_mm=(0.0, 0.0, 251.0)))
+    b = SimOR(cal, clock=clock, **a.truth())
+    assert pose_distance(b.true_T_C_Source(), a.true_T_C_Source())[0] < 1e-9
+    assert pose_distance(b.calibration_error, RigidTransform.identity())[0] < 1e-9
+    assert np.allclose(b.tool_tip, a.tool_tip) and np.allclose(b.T_P_Pre_true.t, [1.0, 2.0, 3.0])
+    assert pose_distance(SimOR(cal, clock=clock).true_T_C_Source(), a.true_T_C_Source())[0] > 0.5
