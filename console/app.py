@@ -97,19 +97,21 @@ class ConsoleApp:
         if self.stack is None:
             self.cfg = cfg
             return
-        folder, ct = self.stack.session.folder, self.stack.ct
+        folder, ct, truth = self.stack.session.folder, self.stack.ct, self.stack.sim_truth
         self.shutdown_stack()
         self.cfg = self.win.cfg = cfg
         self.session_folder, self.resume = folder, True
-        self._start_stack(ct)
+        self._start_stack(ct, truth)
 
-    def _start_stack(self, ct):
+    def _start_stack(self, ct, sim_truth=None):
         from console.controller import ConsoleController
         from engine.session import SessionError
         from engine.stack import build_stack
 
         try:
-            self.stack = build_stack(self.cfg, self.session_folder, ct=ct, resume=self.resume, clock=self.clock)
+            # sim_truth: a restarted simulated OR keeps its truth (the C-arm's error, the table, ...)
+            self.stack = build_stack(self.cfg, self.session_folder, ct=ct, resume=self.resume, clock=self.clock,
+                                     sim_truth=sim_truth)
         except (SessionError, OSError, ValueError) as exc:
             self.win.show_banner(f"Session not started: {exc}")
             return

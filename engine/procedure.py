@@ -211,6 +211,8 @@ class Procedure:
             self._return_to(arg)
         elif action == "carm_reference":
             self._carm_reference(arg)
+        elif action == "_calibration":
+            self._use_calibration(arg)
         else:
             try:
                 side = self.session.workflow.active
@@ -266,6 +268,20 @@ class Procedure:
             self.session.note_registration(T, info.method, json_safe(dict(info.details)))
         inv = info.T_P_Pre.inverse().matrix if info.T_P_Pre is not None else None
         self._publish(RegistrationEvent(self.clock(), info.known, ro(T), info.method, info.details, ro(inv)))
+        if not info.known and info.details.get("error"):
+            self._publish(MessageEvent(self.clock(), "error", f"not registered: {info.details['error']}"))
+
+    def _use_calibration(self, arg: dict) -> None:
+        """A calibration now in use (``Stack.apply_calibration``): shot poses and overlays use
+        ``arg["cfg"]`` from the next exposure on, and the session journals it."""
+        from engine.kinematics import Tool
+
+        cfg = arg["cfg"]
+        self.cfg = self.live.cfg = cfg
+        self.live.tool = Tool(cfg.tool.tip_mm, cfg.tool.n_tool)
+        self.session.note_calibration(arg["kind"], arg["path"], arg["sha256"], arg["values"], arg["record"])
+        self._publish(MessageEvent(self.clock(), "info", f"{arg['kind']} calibration in use "
+                                                         f"({arg['record'].get('method', '')})"))
 
     # -- capture and its questions -------------------------------------------------------
     def _capture(self, meta: dict) -> None:
@@ -359,7 +375,7 @@ class Procedure:
                               poses.reasons, img.t_exposure, img.meta.get("fov_circle_px"), tuple(warnings),
                               tracker)
         self._publish(ev)
-        if poses.reasons:
+        if poses.reasons and img.meta.get("purpose") != "calibration":     # it carries no overlay
             self._publish(MessageEvent(self.clock(), "warn", "shot flagged, no overlay: " + "; ".join(poses.reasons)))
         for w in warnings:
             self._publish(MessageEvent(self.clock(), "warn", f"shot {rec.shot_id}: {w}"))

@@ -34,7 +34,9 @@ def quiet_stack(tmp_path):
         xray=dataclasses.replace(cfg.xray, image_px=384, calibration_error_mm=0.0),
         tracking=dataclasses.replace(cfg.tracking, sim=dataclasses.replace(cfg.tracking.sim, noise_mm=0.0,
                                                                              noise_deg=0.0)),
-        drr=dataclasses.replace(cfg.drr, preview_px=128))
+        drr=dataclasses.replace(cfg.drr, preview_px=128),
+        # the exact registration: a 1e-3 mm comparison below (the demo's marker registration is 0.03 mm off)
+        registration=dataclasses.replace(cfg.registration, state="known"))
     ct = load_configured_ct(cfg)
     clock = ManualClock()
     stack = build_stack(cfg, tmp_path / "session", clock=clock, ct=ct)
