@@ -44,6 +44,8 @@ class ConsoleApp:
         self.win.open_ct_requested.connect(self.ask_open_ct)
         self.win.open_session_requested.connect(self.ask_resume)
         self.win.export_requested.connect(self.ask_export)
+        self.win.setup_requested.connect(self.open_setup)
+        self.setup_dialog = None
 
     def start(self):
         import threading
@@ -120,8 +122,29 @@ class ConsoleApp:
             self.controller.first_preview.connect(self.loader.go_on.set)   # then the 3D surface
         self.stack.start()
         self.win.status_text.setText(f"Session: {self.stack.session.folder}")
+        from engine.calibration.wizards import setup_warnings
+
+        warn = setup_warnings(self.cfg)
+        if warn:                                  # an old or foreign calibration: said at start
+            self.win.show_banner("; ".join(warn) + " (File > Set-up)", "warn")
+
+    def open_setup(self):
+        """The set-up wizards in a window of their own (non-modal: the console goes on)."""
+        from console.dialogs.setup_wizard import SetupWizardDialog
+
+        if self.stack is None:
+            self.win.show_banner("Set-up needs a loaded CT and a running session", "warn")
+            return
+        if self.setup_dialog is not None:
+            self.setup_dialog.done(0)
+        self.setup_dialog = SetupWizardDialog(self.stack, self.win)
+        self.setup_dialog.show()
+        return self.setup_dialog
 
     def shutdown_stack(self):
+        if getattr(self, "setup_dialog", None) is not None:   # its wizards listen to this stack
+            self.setup_dialog.done(0)
+            self.setup_dialog = None
         if self.controller is not None:
             self.controller.detach()
             self.controller = None

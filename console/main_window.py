@@ -40,6 +40,7 @@ class MainWindow(QMainWindow):
     open_ct_requested = Signal()
     open_session_requested = Signal()
     export_requested = Signal()
+    setup_requested = Signal()
 
     def __init__(self, cfg: Config, demo: bool = True):
         super().__init__()
@@ -210,6 +211,10 @@ class MainWindow(QMainWindow):
             a.triggered.connect(sig.emit)
             m.addAction(a)
         m.addSeparator()
+        setup = QAction("Set-up: C-arm, cannula, registration…", self)
+        setup.setShortcut(QKeySequence("Ctrl+Shift+S"))
+        setup.triggered.connect(self.setup_requested.emit)
+        m.addAction(setup)
         keys = QAction("Keyboard shortcuts", self)
         keys.triggered.connect(lambda: self.status_text.setText(SHORTCUTS))
         m.addAction(keys)

@@ -1,0 +1,1 @@
+"""Non-modal windows the console opens from its menu (the set-up wizards)."""
