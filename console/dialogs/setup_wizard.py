@@ -18,6 +18,8 @@ from PySide6.QtWidgets import (QDialog, QHBoxLayout, QLabel, QPushButton, QTabWi
 
 
 def _fmt(v) -> str:
+    if v is None or (isinstance(v, (list, tuple)) and not v):
+        return "none"
     if isinstance(v, float):
         return f"{v:.3f}"
     if isinstance(v, (list, tuple)):
@@ -43,6 +45,7 @@ class _WizardTab(QWidget):
         lay.addWidget(self.numbers)
         self.plot = pg.PlotWidget(background=(16, 18, 22))
         self.plot.setLabel("left", plot_label)
+        self.plot.getAxis("left").enableAutoSIPrefix(False)       # mm stay mm (no "x0.001")
         self.plot.setMinimumHeight(160)
         self.bars = pg.BarGraphItem(x=[], height=[], width=0.6, brush=(86, 180, 233))
         self.plot.addItem(self.bars)
@@ -74,8 +77,10 @@ class _WizardTab(QWidget):
         if st.accepted:
             parts.append(f"<span style='color:#009E73'>in use; saved as {st.accepted}</span>")
         self.numbers.setText("<br>".join(parts))
-        vals = [(i, float(v)) for i, v in enumerate(st.residuals.values()) if v is not None]
-        self.bars.setOpts(x=[i for i, _ in vals], height=[v for _, v in vals], width=0.6)
+        vals = [(i, name, float(v)) for i, (name, v) in enumerate(st.residuals.items()) if v is not None]
+        self.bars.setOpts(x=[i for i, _, _ in vals], height=[v for _, _, v in vals], width=0.6)
+        every = max(1, len(vals) // 12)           # one label per bar: the shot / pose / sphere's name
+        self.plot.getAxis("bottom").setTicks([[(i, n) for k, (i, n, _) in enumerate(vals) if k % every == 0]])
         if "Accept" in self.buttons:
             self.buttons["Accept"].setEnabled(st.can_accept)
             self.buttons["Accept"].setToolTip("" if st.can_accept else st.why_not)
@@ -131,9 +136,10 @@ class SetupWizardDialog(QDialog):
             tab.refresh()
 
     def _collect(self, phase):
-        self.pivot.collect(phase)
         if self.hand is not None:                 # the demo's hand moves the cannula for that phase
             self.hand.start(phase)
+        self.pivot.collect(phase)
+        if self.hand is not None:
             if phase is None:
                 self._motion_timer.stop()
             else:

@@ -160,7 +160,8 @@ class CArmWizard:
                                    self._summary(), self._res_plot(), rows, False, "accepted", self._accepted)
             if self._result is None:
                 msg = (self._error or f"Put the calibration phantom in the beam and take X-rays at different "
-                       f"C-arm angles: {n_ok} of {self.min_shots} usable")
+                       f"C-arm angles (tilt and roll between shots so that no two spheres overlap): "
+                       f"{n_ok} of {self.min_shots} usable")
                 return WizardState("collecting", msg, {"shots": len(rows), "usable": n_ok}, None, {}, rows, False,
                                    f"needs {self.min_shots} usable shots")
             return WizardState("fitted", "Check the residuals, then Accept (or take more shots, or Redo)",
@@ -268,7 +269,9 @@ class PivotWizard:
                 self._results["pivot"] = {"tip_mm": [round(float(v), 3) for v in r.tip_mm],
                                           "rms_mm": round(r.rms_mm, 3), "poses": int(r.used.sum()),
                                           "dropped": r.n_dropped, "spread_deg": round(r.spread_deg, 1),
-                                          "residuals_mm": [round(float(x), 3) for x in r.residuals_mm]}
+                                          "residuals_mm": [round(float(x), 3) for x in r.residuals_mm[r.used]],
+                                          "worst_dropped_mm": (round(float(r.residuals_mm[~r.used].max()), 1)
+                                                               if r.n_dropped else None)}
             elif phase == "spin":
                 r = self._pc.spin()
                 self._results["spin"] = {"n_tool": [round(float(v), 5) for v in r.n_tool],
@@ -285,6 +288,7 @@ class PivotWizard:
         with self._lock:
             prog = self._pc.progress()
             res = dict(self._results)
+            # the plot: the poses the fit used (the dropped ones' worst is among the numbers)
             plot = {f"{i + 1}": v for i, v in enumerate(res.get("pivot", {}).get("residuals_mm", []))}
             if self._accepted:
                 return WizardState("accepted", "Cannula calibration in use", prog, res, plot, (), False,
@@ -421,9 +425,12 @@ class DemoHand:
         self.sim, self.rng, self.phase = sim, np.random.default_rng(seed), None
 
     def start(self, phase: Optional[str]) -> None:
+        """Begin moving for ``phase`` (None: stop): the phantom on the table and the cannula's
+        tip in its divot at once, so that the wizard's first pose is already in it."""
         self.phase = phase
         if phase is not None:
             self.sim.place_calibration_phantom()
+            self.step()
 
     def step(self) -> None:
         r = self.rng
