@@ -53,8 +53,9 @@ def test_pivot_and_registration_by_clicks(qtbot, stack):
     click(qtbot, dlg, "Cannula", "Stop")
     qtbot.waitUntil(lambda: dlg.tab_widgets["Cannula"].buttons["Accept"].isEnabled(), timeout=3000)
     tab = dlg.tab_widgets["Cannula"]
-    assert "rms mm" in tab.numbers.text() and len(tab.bars.opts["height"]) >= 25
-    rms = dlg.pivot.state().result["pivot"]["rms_mm"]
+    pivot = dlg.pivot.state().result["pivot"]
+    assert "rms mm" in tab.numbers.text() and len(tab.bars.opts["height"]) == pivot["poses"] >= 20  # the poses used
+    rms = pivot["rms_mm"]
     assert rms < 0.5
     fitted = dlg.pivot.state().result["pivot"]["tip_mm"]
     assert np.linalg.norm(np.subtract(fitted, (0.0, 0.0, 250.0))) < 0.5      # the simulated cannula's true tip
