@@ -62,6 +62,7 @@ def test_pivot_and_registration_by_clicks(qtbot, stack):
     assert stack.session.folder.joinpath("TOOL.yaml").exists() is False
     click(qtbot, dlg, "Cannula", "Accept")
     assert stack.cfg.tool.tip_mm == tuple(fitted)                             # in use now
+    assert stack.procedure.wait_until_idle(10)
     assert "TOOL.yaml" in (stack.session.folder / "journal.jsonl").read_text()  # and journaled
     assert Path(dlg.pivot.state().accepted).name == "TOOL.yaml" and "in use" in tab.message.text().lower()
     # the registration: found in the CT, its residuals shown, accepted
