@@ -182,6 +182,8 @@ class ConsoleController(QObject):
             sid = accepted.get(key)
             if sid != self.shown[key]:
                 self._show_shot(key, sid)
+            elif sid is not None:                 # the same shot, another side: its caption follows
+                self.win.shot_panels[key].set_state("accepted", self._accepted_caption(key, sid))
         p = self.win.pending_panel
         last = [e for e in self.shots.values() if e.side == st.side]
         if st.pending and st.pending in self.shots:
@@ -280,12 +282,20 @@ class ConsoleController(QObject):
             self.win.view3d.clear_shot(key)
             return
         self._put_image(p, ev)
-        p.set_state("accepted", f"ACCEPTED {name} · {(self.state.side or '').upper()}".rstrip(" ·"))
+        p.set_state("accepted", self._accepted_caption(key, sid))
         p.info.setText(f"shot {ev.shot_id}")
         p.set_banner(None if ev.overlay_ok else "Flagged shot: no overlay (" + "; ".join(ev.reasons) + ")", "warn")
         if ev.frustum is not None:
             self.win.view3d.set_shot(key, ev.frustum, ev.display)
             self.win.view3d.request_render()
+
+    def _accepted_caption(self, key: str, sid: str) -> str:
+        """"ACCEPTED AP · LEFT", or "· BOTH SIDES" for a view accepted for both (the AP and
+        inlet are shared: the right side shows the left's shot, never labelled LEFT there)."""
+        name = dict(SHOT_VIEWS)[key].upper()
+        sides = [s for s, acc in self.state.accepted.items() if acc.get(key) == sid]
+        where = "BOTH SIDES" if len(sides) > 1 else (self.state.side or "").upper()
+        return f"ACCEPTED {name} · {where}".rstrip(" ·")
 
     @staticmethod
     def _put_image(panel, ev: ShotEvent):

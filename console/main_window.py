@@ -14,7 +14,7 @@ from __future__ import annotations
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QHBoxLayout, QLabel, QMainWindow, QProgressBar, QPushButton,
-                               QScrollArea, QSizePolicy, QVBoxLayout, QWidget)
+                               QGridLayout, QScrollArea, QSizePolicy, QVBoxLayout, QWidget)
 
 from console.panels.banner import Banner
 from console.panels.confirm_bar import ConfirmBar
@@ -71,14 +71,15 @@ class MainWindow(QMainWindow):
         self.summary.setTextFormat(Qt.TextFormat.RichText)
         self.summary.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         lv.addWidget(self.workflow_bar)
-        returns = QHBoxLayout()
+        returns = QGridLayout()                # two by two: "↩ Teardrop" fits a 380-px column
+        returns.setSpacing(4)
         self.return_buttons = {}
-        for key, name in SHOT_VIEWS + (("end", "Live"),):
+        for i, (key, name) in enumerate(SHOT_VIEWS + (("end", "Live"),)):
             b = QPushButton(f"↩ {name}" if key != "end" else "End return")
             b.setToolTip(f"Return the C-arm to the accepted {name} view (no exposure)" if key != "end"
                          else "Stop guiding back to a stored view")
             b.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
-            returns.addWidget(b)
+            returns.addWidget(b, i // 2, i % 2)
             self.return_buttons[key] = b
         lv.addLayout(returns)
         self.guidance = GuidancePanel()
@@ -166,7 +167,7 @@ class MainWindow(QMainWindow):
         self.workflow_bar.set_scale(scale)
         for p in (self.drr_panel, self.pending_panel, *self.shot_panels.values()):
             p.set_scale(scale)
-        self.left.setFixedWidth(int(round(380 * scale)))
+        self.left.setFixedWidth(int(round(380 * scale)) + 24)      # + the scroll bar: nothing clipped
         self.summary.setStyleSheet(f"font-size: {int(round(20 * scale))}px; color: #e8eaed;")
         self.guidance.set_scale(scale)
         self.assessment.set_scale(scale)

@@ -109,6 +109,7 @@ class AssessmentPanel(_Box):
         self.lay.addWidget(self.values)
         self.verdict = QLabel("", objectName="verdict")
         self.verdict.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.verdict.setWordWrap(True)        # never wider than the column (it would clip the rest)
         self.lay.addWidget(self.verdict)
         self.achieved = QLabel("")
         self.achieved.setWordWrap(True)

@@ -65,6 +65,12 @@ class StatusHeader(QWidget):
         self.step.setStyleSheet(f"font-size: {self._px(56)}px; font-weight: 800; color: #ffffff;")
         self.prompt.setStyleSheet(f"font-size: {self._px(30)}px; font-weight: 600; color: #ffd479;")
         self.counts.setStyleSheet(f"font-size: {self._px(28)}px; font-weight: 700; color: #e8eaed;")
+        # the step's width fits the longest name: the prompt beside it never moves, never clips it
+        for lab, texts in ((self.step, STEP_NAMES.values()), (self.side, ("RIGHT SIDE", "NO SIDE"))):
+            lab.ensurePolished()
+            fm = lab.fontMetrics()
+            pad = 2 * self._px(18) + 8 if lab is self.side else 8
+            lab.setMinimumWidth(max(fm.horizontalAdvance(t) for t in texts) + pad)
 
     def show_state(self, st) -> None:
         """Paint a ProcedureState (side, step, prompt, the side's X-rays and time)."""

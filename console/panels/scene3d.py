@@ -89,6 +89,10 @@ def textured_detector(frustum, image_u8: np.ndarray) -> vtkActor:
     a = _actor(poly, (1, 1, 1), 1.0, 0.95)
     a.SetTexture(tex)
     a.GetProperty().LightingOff()
+    # The corners run clockwise as seen from the source (VTK's back face): the image is drawn
+    # from the source's side only. From behind it would be mirrored, and on the side where
+    # the teardrop's detector stands it would hide the bone from the 3D view's camera.
+    a.GetProperty().FrontfaceCullingOn()
     return a
 
 

@@ -78,6 +78,11 @@ class Stage(QWidget):
                 self.panels[key].set_compact(True)
                 self.strip.addWidget(self.panels[key], 1)
         self.strip.addWidget(self.view3d, 2)
+        # a widget moved to another parent is hidden until a queued show: show them now, or the
+        # stage is blank until the event loop comes round (a grab or a busy GUI would see it)
+        for w in (*self.panels.values(), self.view3d):
+            if self.fullscreen is None or w is not self.panels.get(self.fullscreen):
+                w.show()
 
     def big_keys(self) -> tuple[str, ...]:
         return FOCUS.get(self.focus, FOCUS["hunting"])
@@ -100,6 +105,7 @@ class Stage(QWidget):
             lay.removeWidget(p)
         p.set_compact(False)
         self.full_lay.addWidget(p)
+        p.show()
         self.fullscreen = key
         self.stack.setCurrentIndex(1)
 

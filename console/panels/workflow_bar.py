@@ -90,7 +90,7 @@ class WorkflowBar(QWidget):
         font = int(round(20 * self._scale))
         for b in [*self.buttons.values(), *self.side_buttons.values()]:
             b.setMinimumHeight(px)
-            b.setStyleSheet(f"font-size: {font}px;")
+            b.setStyleSheet(f"font-size: {font}px; padding: 8px 6px;")   # two fit a column beside a scroll bar
         self.reason.setStyleSheet(f"color: #c9a94a; font-size: {int(round(18 * self._scale))}px;")
         self.update_state(*self._last)
 

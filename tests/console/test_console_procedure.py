@@ -142,6 +142,14 @@ def test_a_whole_side_by_clicks(console, qtbot):
     assert {"shot:ap", "shot:inlet", "shot:teardrop"} <= set(c.win.view3d.item_keys())
     px = vtk_pixels(c.win.view3d.render_window)
     assert px.reshape(-1, 3).std(0).max() > 10
+    assert c.win.shot_panels["teardrop"].title.text() == "ACCEPTED TEARDROP · LEFT"
+    # the right side: the shared AP and inlet are shown for it, and never labelled LEFT there
+    qtbot.mouseClick(c.win.workflow_bar.side_buttons["right"], Qt.MouseButton.LeftButton)
+    c.settle()
+    assert c.ctl.state.side == "right" and not c.win.confirm_bar.isVisible()
+    for view in ("ap", "inlet"):
+        assert c.win.shot_panels[view].title.text() == f"ACCEPTED {view.upper()} · BOTH SIDES"
+    assert not c.win.shot_panels["teardrop"].has_image()
 
 
 def test_rejected_shot_returns_to_hunting_and_is_counted(console, qtbot):

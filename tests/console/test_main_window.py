@@ -73,3 +73,61 @@ def test_3d_view_renders_the_surface(window, qtbot):
 def test_failed_ct_shows_the_reason(window):
     window.on_ct_failed("CT not loaded: /x/ct.nii.gz: file not found")
     assert window.banner.isVisible() and "file not found" in window.banner.text()
+
+
+@pytest.mark.parametrize("size", [(1920, 1080), (1280, 800)])
+def test_left_column_never_wider_than_its_view(qtbot, size):
+    """The left column scrolls vertically only: a widget wider than it (a long verdict, four
+    return buttons in a row) would clip every line beside it at the right edge."""
+    from engine.procedure_events import AssessmentEvent
+
+    make_app()
+    w = MainWindow(load_config(ROOT / "config" / "default.yaml"))
+    qtbot.addWidget(w)
+    w.show()
+    w.resize(*size)
+    w.apply_scale(round(max(0.6, min(1.6, size[1] / 1080.0)), 2))
+    w.assessment.show_event(AssessmentEvent(t=0.0, side="left", kind="live", status="ok", verdict="tight",
+                                            colour="amber", diameters_mm={"60": 8.1, "90": 8.1},
+                                            narrowest_depth_mm={"60": 48.0, "90": 48.0},
+                                            planned_diameter_mm=7.5))
+    for b in w.return_buttons.values():
+        b.show()
+    qtbot.wait(50)
+    content, view = w.left.widget(), w.left.viewport()
+    assert content.minimumSizeHint().width() <= view.width(), (content.minimumSizeHint(), view.size())
+    assert content.width() <= view.width()
+    for b in w.return_buttons.values():          # each return button's text fits it
+        assert b.fontMetrics().horizontalAdvance(b.text()) <= b.width(), (b.text(), b.width())
+
+
+def test_stage_relayout_shows_every_panel_at_once(window):
+    """Moving the panels between the large row and the strip reparents them, and Qt hides a
+    reparented widget until the event loop comes round: without showing them again the
+    stage would be blank for that moment (seen in the autopilot's screenshots)."""
+    st = window.stage
+    for focus in ("views", "hunting", "views"):
+        st.set_focus(focus)
+        assert all(p.isVisible() for p in st.panels.values()), focus       # no event processed in between
+        assert window.view3d.isVisible()
+    st.toggle_fullscreen("teardrop")
+    assert st.panels["teardrop"].isVisible()
+    st.toggle_fullscreen(None)
+    assert all(p.isVisible() for p in st.panels.values())
+
+
+@pytest.mark.parametrize("height", [1080, 800])
+def test_header_step_name_is_never_clipped(window, qtbot, height):
+    from console.panels.header import STEP_NAMES
+
+    window.resize(int(height * 16 / 9), height)
+    window.apply_scale(round(max(0.6, min(1.6, height / 1080.0)), 2))
+    h = window.header
+    h.prompt.setText("Verify: find the Teardrop view, Capture, Accept " * 2)
+    for name in STEP_NAMES.values():
+        h.step.setText(name)
+        qtbot.wait(20)
+        assert h.step.width() >= h.step.fontMetrics().horizontalAdvance(name), (name, h.step.width())
+    h.side.setText("RIGHT SIDE")
+    qtbot.wait(20)
+    assert h.side.width() >= h.side.fontMetrics().horizontalAdvance("RIGHT SIDE")

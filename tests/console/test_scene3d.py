@@ -35,3 +35,33 @@ def test_texture_seen_from_the_source_is_upright(qtbot):
     assert q["tl"] > 100 and max(q["tr"], q["bl"], q["br"]) < 60, q
     assert "shot:ap" in v.item_keys()
     v.close_vtk()
+
+
+def test_texture_seen_from_behind_the_detector_is_not_drawn(qtbot):
+    """From behind its detector an image would be mirrored (left for right) and would hide the
+    bone from a camera on that side: only the source's side shows it, the frustum stays."""
+    make_app()
+    v = View3D()
+    qtbot.addWidget(v)
+    v.resize(400, 400)
+    v.show()
+    v.start()
+    K = intrinsics(500.0, 49.5, 49.5)
+    T = look_at([0, 0, -800], [0, 0, 200], up_hint=[0, 1, 0])
+    img = np.full((100, 100), 255, np.uint8)
+    v.set_shot("ap", frustum(T, K, 100, 100, 1000.0), img)
+    cam = v.renderer.GetActiveCamera()
+
+    def seen_from(z):
+        cam.SetPosition(0.0, 0.0, z)
+        cam.SetFocalPoint(0.0, 0.0, 200.0)
+        cam.SetViewUp(0.0, -1.0, 0.0)
+        cam.SetViewAngle(20.0)
+        v.renderer.ResetCameraClippingRange()
+        a = vtk_pixels(v.render_window).mean(axis=2)
+        h, w = a.shape
+        return a[h // 2 - 20: h // 2 + 20, w // 2 - 20: w // 2 + 20].mean()
+
+    assert seen_from(-800.0) > 150                  # from the source: the image, bright
+    assert seen_from(1200.0) < 40                   # from behind the detector: the background
+    v.close_vtk()
