@@ -165,6 +165,9 @@ class MainWindow(QMainWindow):
         self.ui_scale = scale
         self.header.set_scale(scale)
         self.workflow_bar.set_scale(scale)
+        # a short screen (1280 × 800): the step list shows the current step only (the header
+        # names it too) so that the guidance and the predicted screw stay above the fold
+        self.workflow_bar.set_compact_steps(scale < 0.85)
         for p in (self.drr_panel, self.pending_panel, *self.shot_panels.values()):
             p.set_scale(scale)
         self.left.setFixedWidth(int(round(380 * scale)) + 24)      # + the scroll bar: nothing clipped
@@ -195,6 +198,8 @@ class MainWindow(QMainWindow):
         for w in (self.render_label, self.latency_label, self.backend_label, self.clock_label,
                   self.registration_label):
             sb.addWidget(w)
+        # the free message takes what is left (cut short, never squeezing the read-outs)
+        self.status_text.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         sb.addWidget(self.status_text, 1)
         self.progress = QProgressBar()
         self.progress.setRange(0, 100)

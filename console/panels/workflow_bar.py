@@ -80,8 +80,14 @@ class WorkflowBar(QWidget):
         self.reason.setWordWrap(True)
         lay.addWidget(self.reason)
         self._scale = 1.0
+        self._compact_steps = False
         self._last = ({}, None, None, {})
         self.set_scale(1.0)
+
+    def set_compact_steps(self, compact: bool) -> None:
+        """Show only the current step's line (all of them when there is none)."""
+        self._compact_steps = bool(compact)
+        self.update_state(*self._last)
 
     def set_scale(self, scale: float) -> None:
         """Button heights and type for a window ``scale`` × 1080 px high (never below 48 px)."""
@@ -122,3 +128,4 @@ class WorkflowBar(QWidget):
             if lab.styleSheet() != style:          # re-styling costs milliseconds: only on change
                 lab.setStyleSheet(style)
             lab.setProperty("current", current)
+            lab.setVisible(current or not self._compact_steps or step not in self.step_labels)

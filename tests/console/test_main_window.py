@@ -131,3 +131,29 @@ def test_header_step_name_is_never_clipped(window, qtbot, height):
     h.side.setText("RIGHT SIDE")
     qtbot.wait(20)
     assert h.side.width() >= h.side.fontMetrics().horizontalAdvance("RIGHT SIDE")
+
+
+@pytest.mark.parametrize("size", [(1920, 1080), (1280, 800)])
+def test_guidance_stays_above_the_fold(qtbot, size):
+    """The C-arm guidance's 'VIEW REACHED' is read while hunting: on a 1280 × 800 screen the
+    step list shrinks to the current step so that it is not scrolled out of the left column."""
+    from engine.procedure_events import GuidanceEvent
+
+    make_app()
+    w = MainWindow(load_config(ROOT / "config" / "default.yaml"))
+    qtbot.addWidget(w)
+    w.show()
+    w.resize(*size)
+    w.apply_scale(round(max(0.6, min(1.6, size[1] / 1080.0)), 2))
+    w.workflow_bar.update_state({}, "left", "teardrop", {"ap": 1, "inlet": 1, "teardrop": 1})
+    for b in w.return_buttons.values():
+        b.show()
+    w.guidance.show_event(GuidanceEvent(t=0.0, side="left", view="teardrop", mode="target", status="ok", reason="",
+                                        deltas=(), reached=True, joints_now=None, joints_target=None,
+                                        joints_delta=None))
+    qtbot.wait(50)
+    visible = [k for k, lab in w.workflow_bar.step_labels.items() if lab.isVisible()]
+    assert visible == (["teardrop"] if size[1] < 900 else ["ap", "inlet", "teardrop", "drill", "verify"])
+    r = w.guidance.reached
+    bottom = r.mapTo(w.left.viewport(), r.rect().bottomLeft()).y()
+    assert bottom <= w.left.viewport().height(), (bottom, w.left.viewport().height())
