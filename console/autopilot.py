@@ -138,7 +138,7 @@ def run_console_autopilot(args) -> int:
     try:
         op.elapse(1.0)
         op.screenshot("start")
-        error, log = run_script(op, ct.plans, sides, args.seed)
+        error, log = run_script(op, capp.stack.plans.as_dicts(), sides, args.seed)   # the plans in use
         op.screenshot("end")
     finally:
         op.close()

@@ -180,14 +180,15 @@ def _compass(search: _Search, x, best, steps, min_steps):
 
 
 def auto_plan(assessor: Assessor, side: str, entry_seed, aim=None, priors: Priors = Priors(),
-              clock=time.perf_counter) -> AutoPlan:
+              clock=time.perf_counter, progress=None) -> AutoPlan:
     """The S2AI plan of ``side`` with the largest ``priors.length_mm`` safe diameter.
 
     ``entry_seed``: a point beside the dorsal sacrum, ~3 mm lateral to the S1-S2 foramina
     (LPS mm); the entry is sought up to ``priors.medial_mm`` medial of it and
     ``priors.entry_radius_mm`` lateral, cranial or caudal, on the bone met straight anteriorly;
-    ``aim``: the AIIS, which breaks ties toward aiming at it. Raises AssessmentError when
-    no candidate meets bone.
+    ``aim``: the AIIS, which breaks ties toward aiming at it; ``progress(fraction, text)``
+    is called now and then on the caller's thread. Raises AssessmentError when no candidate
+    meets bone.
     """
     if side not in _SIDES:
         raise ValueError(f"side must be 'left' or 'right', not {side!r}")
@@ -198,18 +199,26 @@ def auto_plan(assessor: Assessor, side: str, entry_seed, aim=None, priors: Prior
     grid = [(lat, cau, u, w)
             for lat in np.linspace(*p.lateral_deg, 5) for cau in np.linspace(*p.caudal_deg, 5)
             for u in np.linspace(-p.medial_mm, r, 4) for w in np.linspace(-r, r, 5)]
-    scored = sorted(((search.score(x)[0], x) for x in grid), key=lambda t: t[0], reverse=True)
+    say = progress or (lambda fraction, text: None)
+    scored = []
+    for i, x in enumerate(grid):
+        if i % 100 == 0:
+            say(0.7 * i / len(grid), f"coarse search: {i} of {len(grid)} trajectories")
+        scored.append((search.score(x)[0], x))
+    scored.sort(key=lambda t: t[0], reverse=True)
     if not scored or not np.isfinite(scored[0][0][0]):
         raise AssessmentError(f"automatic plan ({side}): no trajectory from the seed meets bone")
     span = ((p.lateral_deg[1] - p.lateral_deg[0]) / 4, (p.caudal_deg[1] - p.caudal_deg[0]) / 4,
             (r + p.medial_mm) / 3, r / 2)
     best_x, best = scored[0][1], scored[0][0]
-    for sc, x in scored[:3]:                    # refine the three best coarse candidates
+    for k, (sc, x) in enumerate(scored[:3]):    # refine the three best coarse candidates
+        say(0.7 + 0.1 * k, f"refining candidate {k + 1} of 3")
         x, sc = _compass(search, x, sc, [s / 2 for s in span], (0.05, 0.05, 0.1, 0.1))
         if sc > best:
             best_x, best = x, sc
     _, (entry, n) = search.score(best_x)
     a = assessor.assess_axis(entry, n)
+    say(1.0, f"done: {search.evaluations} trajectories")
     plan = Plan(tuple(float(v) for v in entry), tuple(float(v) for v in entry + p.target_depth_mm * n),
                 f"S2AI {side} (automatic)")
     return AutoPlan(side, plan, best_x[0], best_x[1], float(best[0]), a, search.evaluations,

@@ -11,7 +11,9 @@ allowed, which shots are in view, the side check, the questions to answer before
 capture (:class:`ConfirmRequest`: never a modal dialog), each shot's checks, the view
 guidance and "Return to" (``engine.procedure_guidance``), the live safe-diameter assessment in
 the drill step and the predicted / achieved trajectories journaled at Start drilling /
-Drilling done (``engine.procedure_assessment``).
+Drilling done (``engine.procedure_assessment``), the plans (``plans``, their owner: each change
+journaled and handed to guidance and the side check; loading, picking and the automatic plan
+run on ``engine.procedure_planning``'s worker).
 An exposure is never refused: a capture always ends as a recorded shot (or, when the disk
 fails, as an error that stops capture with nothing already written lost).
 """
@@ -38,7 +40,9 @@ from engine.presentation import present
 from engine.procedure_prompt import focus, prompt
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
                                      ShotEvent)
-from engine.procedure_live import LiveView
+from engine.procedure_live import LiveView, midline_x
+from engine.plan_state import CurrentPlans, PlanInfo
+from engine.procedure_planning import ACTIONS as PLAN_ACTIONS, PlanningService
 from engine.registration_state import CurrentRegistration, RegistrationInfo
 from engine.workflow_model import WorkflowError
 from engine.xray import shot_poses
@@ -59,13 +63,15 @@ class Procedure:
     ``midline``: the patient's midline (CT LPS x, mm) for the side check; ``ct`` the
     session's ``LoadedCT`` (its plans and volume: guidance to the standard views and the
     live assessment; None: neither) and ``ct_hash`` its ``content_hash()`` if known;
-    ``target_renderer(T_pre_source) -> uint8`` the target view's DRR (None: none).
+    ``target_renderer(T_pre_source) -> uint8`` the target view's DRR (None: none);
+    ``plans`` the plans' owner (default: the CT's, or the resumed session's last).
     """
 
     def __init__(self, cfg: Config, session, xray_source, states, *,
                  registration: Optional[CurrentRegistration] = None, midline: float = 0.0,
                  clock: Callable[[], float] = time.monotonic, poll_s: float = 0.05, ct=None,
-                 ct_hash: Optional[str] = None, target_renderer: Optional[Callable] = None):
+                 ct_hash: Optional[str] = None, target_renderer: Optional[Callable] = None,
+                 plans: Optional[CurrentPlans] = None):
         self.cfg = cfg
         self.session = session
         self.xray = xray_source
@@ -90,9 +96,15 @@ class Procedure:
                                                                   clock=clock)
         if self.assessment is not None:
             self.live.verdict_source = self.assessment.latest
-        centres = {} if ct is None else view_centres(ct.plans, ct.volume.center_lps(), cfg.ct.path == "phantom")
-        self.guidance = GuidanceLive(cfg, self._publish, self.registration, ct.plans if ct else None, centres,
-                                     target_renderer, clock)
+        self.ct = ct
+        self.plans = plans or CurrentPlans.from_loaded(ct, session, clock)
+        self.guidance = GuidanceLive(cfg, self._publish, self.registration, self.plans.as_dicts(),
+                                     self._view_centres(), target_renderer, clock)
+        if self.assessment is not None:
+            self.assessment.plan_source = self.plans.get
+        self.planning = PlanningService(ct, self.plans, self._publish, self.assessment.assessor if self.assessment
+                                        else (lambda timeout: None), clock)
+        self._unsub_plans = self.plans.subscribe(lambda info: self.do("_plan", info))
         self.shots: dict[str, ShotEvent] = {}
         self._unsub_reg = self.registration.subscribe(lambda info: self.do("_registration", info))
 
@@ -128,11 +140,14 @@ class Procedure:
         if self.assessment is not None:
             self.assessment.start()          # builds (or loads) the distance map on its own thread
         self.guidance.start()
+        self.planning.start()
         self._republish_recorded()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="procedure", daemon=True)
         self._thread.start()
         self.do("_registration", self.registration.get())
+        for problem in self.plans.problems:
+            self._publish(MessageEvent(self.clock(), "warn", problem))
         self.do("_state")
 
     def stop(self, timeout: float = 2.0) -> bool:
@@ -145,6 +160,7 @@ class Procedure:
         self._thread = None
         self.xray.stop()
         ok = self.guidance.stop() and ok
+        ok = self.planning.stop() and ok
         if self.assessment is not None:
             ok = self.assessment.stop() and ok
         return ok
@@ -154,7 +170,10 @@ class Procedure:
         ``confirm`` with ``{"id", "answer"}``; ``return_to`` with a view ("ap", "inlet",
         "teardrop": guide back to the side's accepted shot of it) or None (end the return);
         ``carm_reference`` with the C-arm's joint readings now ({"orbital": deg, ...}: its
-        base frame for guidance). Any thread."""
+        base frame for guidance); ``plan_load`` {"side", "path"}, ``plan_pick`` {"side",
+        "point", "slice", "u", "v", "slices_id"}, ``plan_auto`` side, ``plan_set`` {"side",
+        "entry", "target"}, ``plan_slices`` {"side"[, "watch"]} (``engine.procedure_planning``);
+        ``export_plans`` a folder (None: the session's). Any thread."""
         with self._lock:
             self._busy += 1
         self._q.put((action, arg))
@@ -213,6 +232,12 @@ class Procedure:
             self._carm_reference(arg)
         elif action == "_calibration":
             self._use_calibration(arg)
+        elif action == "_plan":
+            self._on_plan(arg)
+        elif action in PLAN_ACTIONS:
+            self.planning.do(action, arg)          # its own worker: an exposure never waits for a plan
+        elif action == "export_plans":
+            self._export_plans(arg)
         else:
             try:
                 side = self.session.workflow.active
@@ -270,6 +295,40 @@ class Procedure:
         self._publish(RegistrationEvent(self.clock(), info.known, ro(T), info.method, info.details, ro(inv)))
         if not info.known and info.details.get("error"):
             self._publish(MessageEvent(self.clock(), "error", f"not registered: {info.details['error']}"))
+
+    def _view_centres(self) -> dict:
+        ct = self.ct
+        return {} if ct is None else view_centres(self.plans.as_dicts(), ct.volume.center_lps(),
+                                                  self.cfg.ct.path == "phantom")
+
+    def _on_plan(self, info: PlanInfo) -> None:
+        """A plan set while running: journaled; guidance and the side check use it from now on."""
+        from engine.session import SessionWriteError
+
+        try:
+            self.session.note_plan(info.record())
+        except SessionWriteError as exc:
+            self._publish(MessageEvent(self.clock(), "error", f"the {info.side} plan was not journaled: {exc}"))
+        if self.ct is not None:
+            self.live.midline = midline_x(self.ct, self.plans.as_dicts())
+        self.guidance.set_plans(self.plans.as_dicts(), self._view_centres())
+        self._publish_state()
+
+    def _export_plans(self, folder) -> None:
+        """The plans and the achieved trajectories as Slicer line markups (``engine.plan_export``)."""
+        from engine.plan_events import PlanExportEvent
+        from engine.plan_export import export_markups
+
+        folder = str(folder or self.session.folder)
+        try:
+            paths = export_markups(folder, self.plans.snapshot(), self.session.trajectories["achieved"],
+                                   self.cfg.assessment.planned_screw_length_mm, self.session.assessments)
+        except (OSError, ValueError) as exc:
+            self._publish(PlanExportEvent(self.clock(), folder, (), f"not written: {exc}"))
+            self._publish(MessageEvent(self.clock(), "error", f"plans not exported: {exc}"))
+            return
+        self._publish(PlanExportEvent(self.clock(), folder, tuple(str(p) for p in paths)))
+        self._publish(MessageEvent(self.clock(), "info", f"{len(paths)} Slicer markups written to {folder}"))
 
     def _use_calibration(self, arg: dict) -> None:
         """A calibration now in use (``Stack.apply_calibration``): shot poses and overlays use

@@ -67,6 +67,16 @@ def tracked_axis(states, markers, T_P_Pre, tool, t: float, window_s: float = 0.2
     return T @ tool.tip_mm, T.apply_vector(tool.n_tool), ""
 
 
+def plan_deviation(plan, a: TrajectoryAssessment) -> dict:
+    """How far the assessed axis ``a`` is from ``plan`` (a PlanInfo, or None): the angle
+    between their directions (deg) and the distance between their entries (mm)."""
+    if plan is None:
+        return {}
+    cos = float(np.clip(np.dot(a.direction, plan.direction), -1.0, 1.0))
+    return {"plan_angle_deg": float(np.degrees(np.arccos(cos))),
+            "plan_entry_mm": float(np.linalg.norm(np.subtract(a.entry, plan.entry)))}
+
+
 class LiveAssessment:
     """Construct with the CT's ``volume`` (and ``ct_hash``, its ``content_hash()``, when the
     caller has it: hashing a large CT takes seconds), ``cfg`` (its ``assessment`` section,
@@ -89,6 +99,8 @@ class LiveAssessment:
         self._thread: Optional[threading.Thread] = None
         self._last: Optional[AssessmentEvent] = None
         self._last_status: Optional[str] = None
+        # side -> its plan now (``CurrentPlans.get``): the cannula's deviation from it
+        self.plan_source: Optional[Callable] = None
         self.assessed = 0               # live assessments published (bench)
         self.dropped = 0                # poses superseded before the worker took them
 
@@ -114,6 +126,12 @@ class LiveAssessment:
     def wait_ready(self, timeout: float) -> bool:
         """Whether the assessor is built (False on timeout or when building failed)."""
         return self._ready.wait(timeout) and self._assessor is not None
+
+    def assessor(self, timeout: float = 0.0) -> Optional[Assessor]:
+        """The built assessor, waiting up to ``timeout`` s for it (None: not built, or failed).
+        Its queries may run on any thread (the planning worker's too)."""
+        self._ready.wait(timeout)
+        return self._assessor if self._ready.is_set() else None
 
     @property
     def error(self) -> Optional[str]:
@@ -237,6 +255,7 @@ class LiveAssessment:
                                    f"the axis meets no bone within {self.a.entry_search_mm:g} mm of the tip",
                                    direction_pre=ro(axis_pre), **common)
         v = verdict(a, self.a)
+        common.update(plan_deviation(self.plan_source(side) if self.plan_source and side else None, a))
         return AssessmentEvent(
             self.clock(), side, kind, "ok", "", v, VERDICT_COLOURS[v], MappingProxyType(a.by_length()),
             MappingProxyType({f"{r.length_mm:g}": round(r.narrowest_at_mm, 2) for r in a.results}),

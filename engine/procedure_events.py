@@ -181,6 +181,10 @@ class AssessmentEvent:
     verdict_length_mm: float = 0.0
     t_pose: float = 0.0
     compute_ms: float = 0.0
+    # the axis against the side's plan (``engine.plan_state``): the angle between them (deg)
+    # and the distance between their entries (mm); None without a plan
+    plan_angle_deg: Optional[float] = None
+    plan_entry_mm: Optional[float] = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -123,6 +123,13 @@ class GuidanceLive:
         self._publish(StoredViewEvent(self.clock(), side, view, sid, shots[sid]))
         return None
 
+    def set_plans(self, plans: Optional[Mapping], centres: Mapping) -> None:
+        """New plans (side -> {entry, target}, from the plans' owner) and view centres: the
+        next :meth:`update` chooses its target afresh (a teardrop along the new plan)."""
+        with self._lock:
+            self.plans, self.centres = dict(plans or {}), dict(centres)
+            self._target = None
+
     def update(self, side, step, accepted: Mapping, shots: Mapping) -> None:
         """The workflow now: choose the target (see the module doc) and publish at once."""
         ended = None

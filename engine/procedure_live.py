@@ -30,12 +30,14 @@ from engine.procedure_events import OverlayEvent, ShotEvent, SideCheckEvent
 MIDLINE_DEADBAND_MM = 10.0   # within this of the midline the cannula's side is not judged
 
 
-def midline_x(ct) -> float:
-    """Patient midline (LPS x, mm): between the plans' entries, else the CT's centre."""
+def midline_x(ct, plans=None) -> float:
+    """Patient midline (LPS x, mm): between the plans' entries (``plans`` side -> {entry,
+    ...}, the plans' owner's; default the CT's), else the CT's centre."""
     if ct is None:
         return 0.0
-    if ct.plans and {"left", "right"} <= set(ct.plans):
-        return 0.5 * (ct.plans["left"]["entry"][0] + ct.plans["right"]["entry"][0])
+    plans = ct.plans if plans is None else plans
+    if plans and {"left", "right"} <= set(plans):
+        return 0.5 * (plans["left"]["entry"][0] + plans["right"]["entry"][0])
     return float(ct.volume.center_lps()[0])
 
 

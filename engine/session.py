@@ -12,7 +12,8 @@ Journal records (one JSON object a line; ``seq``, ``t`` = session seconds, ``utc
 ``capture`` {shot, tag, exposure_s[, recovered]}, ``action`` {action, arg},
 ``assessment`` {side, kind ("achieved" | "predicted"; absent: achieved), max_safe_diameter_mm:
 {"60": d, "90": d}[, details]}, ``overlay`` {shot, points},
-``registration`` {method, T_P_Pre, details}, ``calibration`` {kind, file, sha256, values, record},
+``registration`` {method, T_P_Pre, details}, ``plan`` {side, entry, target, source, clearance_mm,
+name, details} (a plan set while running), ``calibration`` {kind, file, sha256, values, record},
 ``resumed`` {software_version}, ``closed``. Session time runs on ``clock`` (monotonic) and
 continues after a resume from the last journaled time (the crash gap is not counted).
 
@@ -216,6 +217,17 @@ class Session(RecordedSession, NamedActions):
         self.registrations.append({k: rec[k] for k in ("method", "T_P_Pre", "details")})
         self._log.info("registration set: method %s", method)
 
+    def note_plan(self, record: Mapping) -> None:
+        """Journal a plan set while running (``PlanInfo.record()``: side, entry, target,
+        source, clearance_mm, name, details); a resumed session starts from the last one."""
+        rec = {"type": "plan", **{k: record.get(k) for k in ("side", "entry", "target", "source",
+                                                            "clearance_mm", "name", "details")}}
+        if rec["side"] not in SIDES:
+            raise ValueError(f"side must be one of {SIDES}")
+        self._write(rec)
+        self.plans[rec["side"]] = {k: v for k, v in rec.items() if k not in ("type", "side")}
+        self._log.info("plan set: %s side, source %s", rec["side"], rec["source"])
+
     def note_calibration(self, kind: str, path, sha256: str, values: Mapping, record: Mapping) -> None:
         """Journal a calibration accepted while running (``kind`` carm | tool | registration):
         the file written, its hash, the values and their record (method, errors, date)."""
@@ -280,6 +292,8 @@ class Session(RecordedSession, NamedActions):
         self._write({"type": "assessment", "side": side, "kind": kind, "max_safe_diameter_mm": d,
                      **({"details": dict(details)} if details else {})})
         (self.assessments if kind == "achieved" else self.predicted_assessments)[side] = d
+        if details:
+            self.trajectories[kind][side] = dict(details)
 
     def set_overlay(self, shot_id: str, overlay_uv) -> None:
         """Store the trajectory polyline (image pixels, detector frame) drawn on a shot."""

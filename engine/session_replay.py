@@ -68,6 +68,9 @@ class RecordedSession:
         self.predicted_assessments: dict[str, dict[str, float]] = {}
         self.registrations: list[dict] = []      # registrations made while running, in order
         self.calibrations: list[dict] = []       # calibrations accepted while running, in order
+        self.plans: dict[str, dict] = {}         # side -> the last plan set while running ("plan" record)
+        # kind ("achieved" | "predicted") -> side -> the assessed trajectory's facts (entry_mm, direction, ...)
+        self.trajectories: dict[str, dict[str, dict]] = {k: {} for k in ASSESSMENT_KINDS}
         self.shots_on_disk: list[str] = []
         self.missing_on_disk: list[str] = []
         self.closed_cleanly = False
@@ -122,10 +125,17 @@ class RecordedSession:
                 raise ValueError(f"unknown assessment kind {which!r}")
             into = self.assessments if which == "achieved" else self.predicted_assessments
             into[rec["side"]] = {str(k): float(v) for k, v in rec["max_safe_diameter_mm"].items()}
+            if rec.get("details"):
+                self.trajectories[which][rec["side"]] = dict(rec["details"])
         elif kind == "calibration":
             self.calibrations.append({k: rec.get(k) for k in ("t", "utc", "kind", "file", "sha256", "record")})
         elif kind == "registration":
             self.registrations.append({k: rec.get(k) for k in ("t", "utc", "method", "T_P_Pre", "details")})
+        elif kind == "plan":
+            if rec["side"] not in ("left", "right"):
+                raise ValueError(f"plan for side {rec['side']!r}")
+            self.plans[rec["side"]] = {k: rec.get(k) for k in ("entry", "target", "source", "clearance_mm",
+                                                               "name", "details")}
         elif kind in ("overlay", "resumed", "closed"):
             self.closed_cleanly = kind == "closed"
         else:

@@ -13,7 +13,7 @@ cannula pivoted and spun in the phantom's divot for the pivot and spin calibrati
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Optional
+from typing import Mapping
 
 import numpy as np
 
@@ -38,13 +38,19 @@ def cannula_direction(side: str, lateral_deg: float, caudal_deg: float) -> np.nd
 
 
 class SimControl:
-    """Commands for the simulated OR ``sim_or``; ``plans``: side -> {entry, target, ...} (CT mm)."""
+    """Commands for the simulated OR ``sim_or``; ``plans``: the plans' owner
+    (``engine.plan_state.CurrentPlans``: the cannula goes to the plan in use now) or a fixed
+    mapping side -> {entry, target, ...} (CT mm)."""
 
-    def __init__(self, sim_or, plans: Optional[Mapping] = None):
+    def __init__(self, sim_or, plans=None):
         self._sim = sim_or
-        self.plans = dict(plans or {})
+        self._plans = plans if hasattr(plans, "as_dicts") else dict(plans or {})
         self._drilling = False
         self._held = (0.0, 0.0)              # the cannula's tilt and azimuth in the divot
+
+    @property
+    def plans(self) -> Mapping:
+        return self._plans.as_dicts() if hasattr(self._plans, "as_dicts") else self._plans
 
     def carm_joints(self) -> CArmJoints:
         return self._sim.carm_joints()
@@ -60,11 +66,12 @@ class SimControl:
                       entry_dz: float = 0.0, depth: float = 0.0) -> CommandResult:
         """Put the cannula tip ``depth`` mm along its axis from the side's planned entry
         (shifted ``entry_dx`` laterally and ``entry_dz`` cranially), aimed by the angles."""
-        if side not in self.plans:
+        plan = self.plans.get(side)
+        if plan is None:
             return CommandResult(False, f"no plan for the {side} side to place the cannula at")
         d = cannula_direction(side, lateral_deg, caudal_deg)
         sgn = 1.0 if side == "left" else -1.0
-        entry = np.asarray(self.plans[side]["entry"], float) + [sgn * entry_dx, 0.0, entry_dz]
+        entry = np.asarray(plan["entry"], float) + [sgn * entry_dx, 0.0, entry_dz]
         self._sim.set_tool_pose(entry + depth * d, d, frame="pre")
         return CommandResult(True)
 

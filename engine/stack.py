@@ -5,7 +5,9 @@ and bench.
 Construct with :func:`build_stack` (loads the CT: seconds), then ``start()``; ``stop()``
 joins every thread. The projector is shared by the live preview and the simulated C-arm
 behind one lock (its layout cache is not thread-safe; a shot waits for a preview frame).
-The registration has one owner, ``registration`` (engine and procedure read it there).
+The registration has one owner, ``registration`` (engine and procedure read it there); the
+plans have one too, ``plans`` (``engine.plan_state``: guidance, side check, live assessment,
+simulated OR and exports read them there).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from engine.config import Config
 from engine.ct.source import LoadedCT, load_configured_ct
 from engine.geometry import RigidTransform, scale_intrinsics
+from engine.plan_state import CurrentPlans
 from engine.registration_state import CurrentRegistration
 
 if TYPE_CHECKING:
@@ -48,6 +51,7 @@ class Stack:
     registration: CurrentRegistration
     sim: Optional["SimControl"] = None
     preview_K: np.ndarray = field(default_factory=lambda: np.eye(3))
+    plans: Optional[CurrentPlans] = None
     _started: bool = False
     _detach: Callable[[], None] = lambda: None
 
@@ -230,7 +234,8 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     lock = threading.Lock()
     truth = {"T_P_Pre_true": simulated_patient_marker(ct), **(sim_truth or {})}
     tracking = open_source(None, cfg, clock=clock, ct_center_pre=vol.center_lps(), sim_truth=truth)
-    sim = SimControl(tracking, ct.plans) if cfg.tracking.source == "sim" else None
+    plans = CurrentPlans.from_loaded(ct, session, clock)       # a resumed session's own plans
+    sim = SimControl(tracking, plans) if cfg.tracking.source == "sim" else None
     registration = initial_registration(cfg, session, clock, ct)
     preview = make_preview_renderer(projector, cfg, lock)
     engine = Engine.from_config(cfg, tracking, renderer=preview, clock=clock, registration=registration)
@@ -244,9 +249,9 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     xray = open_xray_source(cfg, clock=clock, sim_or=tracking if sim is not None else None, render=shot_render,
                             clock_offset=_shared_clock_offset(cfg, tracking))
     procedure = Procedure(cfg, session, xray, engine.states, registration=registration,
-                          midline=midline_x(ct), clock=clock, ct=ct, ct_hash=ct_hash,
-                          target_renderer=lambda T: preview(T, True))
+                          midline=midline_x(ct, plans.as_dicts()), clock=clock, ct=ct, ct_hash=ct_hash,
+                          target_renderer=lambda T: preview(T, True), plans=plans)
     if sim is not None:
         procedure.subscribe(sim.on_procedure_event)       # the simulated drill follows the workflow
     return Stack(cfg, ct, projector, tracking, engine, xray, session, procedure, registration, sim,
-                 cfg.carm.K(cfg.drr.preview_px))
+                 cfg.carm.K(cfg.drr.preview_px), plans=plans)

@@ -156,7 +156,7 @@ def run_headless(cfg: Config, out, sides: Sequence[str] = ("left", "right"), see
         stack.start()
         op = HeadlessOperator(stack, clock)
         try:
-            error, log = run_script(op, ct.plans, sides, seed, calibrate)
+            error, log = run_script(op, stack.plans.as_dicts(), sides, seed, calibrate)   # the plans in use
         finally:
             op.close()
     finally:
