@@ -18,6 +18,7 @@ import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
 from console.bridge import EngineBridge
+from console.dialogs.planning_link import PLAN_EVENTS, PlanningLink
 from console.main_window import SHOT_VIEWS, MainWindow
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
 from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent, ProcedureState,
@@ -103,9 +104,13 @@ class ConsoleController(QObject):
                            (TargetViewEvent, self.on_target_view), (StoredViewEvent, self.on_stored_view),
                            (ErrorEvent, self.on_error)):
             b.on(kind, slot)
+        self.planning = PlanningLink(win, stack.procedure, stack.session.folder)    # File > Plan…
+        for kind in PLAN_EVENTS:
+            b.on(kind, self.planning.on_event)
         self._unsub = [stack.engine.subscribe(b.post), stack.procedure.subscribe(b.post)]
         self._links = []          # window signals -> this controller: cut on detach (a new stack, a new controller)
         self._link(win.workflow_bar.action, self.on_action)
+        self._link(win.plan_requested, lambda: self.planning.open(self.state.side if self.state else None))
         self._link(win.workflow_bar.side_selected, lambda s: self.stack.procedure.do("select_side", s))
         self._link(win.confirm_bar.answered,
                    lambda rid, answer: self.stack.procedure.do("confirm", {"id": rid, "answer": answer}))
@@ -134,6 +139,7 @@ class ConsoleController(QObject):
         for signal, slot in self._links:
             signal.disconnect(slot)
         self._links = []
+        self.planning.detach()
         self.block_meter._timer.stop()
 
     # -- operator actions ---------------------------------------------------------------

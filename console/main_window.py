@@ -40,6 +40,7 @@ class MainWindow(QMainWindow):
     open_ct_requested = Signal()
     open_session_requested = Signal()
     export_requested = Signal()
+    plan_requested = Signal()             # File > Plan…: the planning dialog (console.dialogs.planning)
 
     def __init__(self, cfg: Config, demo: bool = True):
         super().__init__()
@@ -204,7 +205,8 @@ class MainWindow(QMainWindow):
         m = self.menuBar().addMenu("&File")
         for text, key, sig in (("Open CT…", "Ctrl+O", self.open_ct_requested),
                                ("Open / resume session…", "Ctrl+Shift+O", self.open_session_requested),
-                               ("Export report…", "Ctrl+E", self.export_requested)):
+                               ("Export report…", "Ctrl+E", self.export_requested),
+                               ("Plan…", "Ctrl+P", self.plan_requested)):
             a = QAction(text, self)
             a.setShortcut(QKeySequence(key))
             a.triggered.connect(sig.emit)

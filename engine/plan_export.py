@@ -12,7 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
+from engine.plan_events import PlanExportEvent
 from engine.planning import Plan, export_plan, export_trajectory
+from engine.procedure_events import MessageEvent
 
 
 def export_markups(folder, plans: Mapping, achieved: Mapping, length_mm: float = 90.0,
@@ -39,3 +41,18 @@ def export_markups(folder, plans: Mapping, achieved: Mapping, length_mm: float =
         out.append(export_trajectory(folder / f"achieved_{side}.mrk.json", f"S2AI {side} achieved",
                                      facts["entry_mm"], facts["direction"], length_mm, note))
     return out
+
+
+def export_session(folder, plans: Mapping, session, length_mm: float, t: float) -> tuple:
+    """:func:`export_markups` of ``plans`` and ``session``'s achieved trajectories (the
+    procedure's thread: it reads the session) as the events to publish: a PlanExportEvent
+    and a MessageEvent for the operator (the error, when the disk or the session's facts
+    would not do)."""
+    folder = str(folder)
+    try:
+        paths = export_markups(folder, plans, session.trajectories["achieved"], length_mm, session.assessments)
+    except (OSError, ValueError) as exc:
+        return (PlanExportEvent(t, folder, (), f"not written: {exc}"),
+                MessageEvent(t, "error", f"plans not exported: {exc}"))
+    return (PlanExportEvent(t, folder, tuple(str(p) for p in paths)),
+            MessageEvent(t, "info", f"{len(paths)} Slicer markups written to {folder}"))

@@ -316,19 +316,11 @@ class Procedure:
 
     def _export_plans(self, folder) -> None:
         """The plans and the achieved trajectories as Slicer line markups (``engine.plan_export``)."""
-        from engine.plan_events import PlanExportEvent
-        from engine.plan_export import export_markups
+        from engine.plan_export import export_session
 
-        folder = str(folder or self.session.folder)
-        try:
-            paths = export_markups(folder, self.plans.snapshot(), self.session.trajectories["achieved"],
-                                   self.cfg.assessment.planned_screw_length_mm, self.session.assessments)
-        except (OSError, ValueError) as exc:
-            self._publish(PlanExportEvent(self.clock(), folder, (), f"not written: {exc}"))
-            self._publish(MessageEvent(self.clock(), "error", f"plans not exported: {exc}"))
-            return
-        self._publish(PlanExportEvent(self.clock(), folder, tuple(str(p) for p in paths)))
-        self._publish(MessageEvent(self.clock(), "info", f"{len(paths)} Slicer markups written to {folder}"))
+        for ev in export_session(folder or self.session.folder, self.plans.snapshot(), self.session,
+                                 self.cfg.assessment.planned_screw_length_mm, self.clock()):
+            self._publish(ev)
 
     def _use_calibration(self, arg: dict) -> None:
         """A calibration now in use (``Stack.apply_calibration``): shot poses and overlays use

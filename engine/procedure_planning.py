@@ -141,10 +141,10 @@ class PlanningService:
             return
         try:
             if action == "plan_slices":
-                if arg.get("watch", True):
-                    self._watched.add(side)
-                else:
-                    self._watched.discard(side)
+                if not arg.get("watch", True):
+                    self._watched.discard(side)       # the dialog closed: no more slices
+                    return
+                self._watched.add(side)
                 self._publish_slices(side)
             elif action == "plan_load":
                 self._load(side, arg)

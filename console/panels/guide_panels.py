@@ -126,6 +126,8 @@ class AssessmentPanel(_Box):
         d, n = ev.diameters_mm, ev.narrowest_depth_mm or {}
         rows = [f"Ø max {L} mm screw: <b>{d[L]:.1f} mm</b>" + (f" (narrowest at {n[L]:.0f} mm)" if L in n else "")
                 for L in sorted(d, key=float)]
+        if getattr(ev, "plan_angle_deg", None) is not None:      # the engine's comparison with the plan
+            rows.append(f"vs plan: <b>{ev.plan_angle_deg:.1f}°</b>, entry <b>{ev.plan_entry_mm:.1f} mm</b> away")
         self.values.setText("<br>".join(rows))
         colour, word = VERDICT.get(ev.verdict, ("#3c444f", (ev.verdict or "").upper()))
         self.verdict.setText(f"{word} for a {ev.planned_diameter_mm:g} mm screw")

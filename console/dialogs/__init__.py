@@ -1,0 +1,1 @@
+"""Dialogs of the console (non-modal: the procedure never waits on one)."""
