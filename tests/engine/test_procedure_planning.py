@@ -16,6 +16,7 @@ import pytest
 from engine.config import load_config
 from engine.ct.source import load_configured_ct
 from engine.markups import MARKUPS_SCHEMA, read_line
+from engine.procedure_events import GuidanceEvent
 from engine.plan_events import PlanEvent, PlanExportEvent, PlanProgressEvent, PlanSlicesEvent
 from engine.stack import build_stack
 
@@ -99,6 +100,20 @@ def test_automatic_plan_in_the_running_stack(running, cfg_ct, side):
     assert np.allclose(running.stack.sim.plans[side]["entry"], ev.entry)
     others = {s: running.stack.plans.get(s).entry[0] for s in ("left", "right")}
     assert p.live.midline == pytest.approx((others["left"] + others["right"]) / 2)
+    # the teardrop target now looks down the new plan: its principal ray along it, through its midpoint
+    d = (ev.target - ev.entry) / np.linalg.norm(ev.target - ev.entry)
+    mid = (ev.entry + ev.target) / 2
+    for _ in range(3):          # the procedure's heartbeat may reset the target meanwhile: try again
+        n = len(running.events)
+        p.guidance.update(side, "teardrop", {}, {})                # as the teardrop step does
+        g = [e for e in running.events[n:] if isinstance(e, GuidanceEvent) and e.view == "teardrop"
+             and e.status == "ok"]
+        if g:
+            break
+    T = np.asarray(g[-1].T_pre_source_target)
+    ray, src = T[:3, 2], T[:3, 3]
+    assert abs(ray @ d) > 0.9999
+    assert np.linalg.norm(np.cross(mid - src, ray)) < 1.0
 
 
 def test_load_pick_refusals_export_and_resume(running, cfg_ct, tmp_path):
