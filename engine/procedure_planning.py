@@ -56,11 +56,12 @@ class PlanningService:
         self._slices: dict[str, PlanSlicesEvent] = {}
         self._slices_ids = 0
         self._undescribed: set[str] = set()      # sides published before the assessor was built
-        self._unsub = plans.subscribe(lambda info: self._put(("_changed", info)))
+        self._unsub: Callable[[], None] = lambda: None
 
     # -- plumbing ---------------------------------------------------------------------------
     def start(self) -> None:
         if self._thread is None:
+            self._unsub = self.plans.subscribe(lambda info: self._put(("_changed", info)))
             self._thread = threading.Thread(target=self._run, name="planning", daemon=True)
             self._thread.start()
             self._put(("_initial", None))

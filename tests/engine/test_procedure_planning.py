@@ -196,3 +196,38 @@ def test_refusals_without_a_side_or_a_seed(running):
     assert "side must be" in r.done("auto").text
     r.do("plan_pick", {"side": "right", "point": "entry", "slice": "axial-oblique", "u": 1, "v": 1, "slices_id": 99})
     assert not r.done("pick").ok
+
+
+def test_a_ct_without_plans_first_click_then_automatic_from_it(cfg_ct, tmp_path):
+    """Another CT than the phantom (no plans, no design seed): the automatic plan waits for
+    a plan to start from; the slices run along a default S2AI axis from the CT's centre and
+    the first click makes the plan; an automatic plan from a rough entry finds the corridor."""
+    from engine.ct.source import LoadedCT
+    from engine.ct.volume import Volume
+    from engine.planning import trajectory_angles
+
+    cfg, ct = cfg_ct
+    designed = ct.plans["left"]
+    other = LoadedCT(Volume(ct.volume.hu, ct.volume.affine, {"format": "nifti"}), None, "a CT", ct.registration)
+    r = Running(cfg, other, tmp_path / "sessions" / "s2")
+    try:
+        assert r.stack.plans.get("left") is None
+        r.do("plan_auto", "left")
+        assert "no entry to start from" in r.done("auto").text
+        r.do("plan_slices", {"side": "left"})
+        sl = r.wait_for(lambda e: isinstance(e, PlanSlicesEvent) and e.side == "left")
+        assert sl.provisional
+        u, v = sl.slices[1].marks["entry"]                       # the CT's centre
+        r.do("plan_pick", {"side": "left", "point": "entry", "slice": "sagittal-oblique", "u": u, "v": v,
+                           "slices_id": sl.slices_id})
+        plan = r.stack.plans.get("left")
+        assert np.allclose(plan.entry, ct.volume.center_lps(), atol=1e-6) and plan.length_mm == pytest.approx(100)
+        assert trajectory_angles(plan.entry, plan.target) == pytest.approx((35.0, 25.0))
+        rough = np.add(designed["entry"], [3.0, 0.0, -3.0])      # 4 mm off the designed entry
+        r.do("plan_set", {"side": "left", "entry": list(rough), "target": designed["target"]})
+        r.do("plan_auto", "left")
+        done = r.done("auto")
+        assert done.ok and done.result["clearance_mm"] >= designed["clearance_mm"] - 1.0, done.text
+        assert [x["source"] for x in r.journal()] == ["picked", "script", "auto"]
+    finally:
+        r.stack.stop()
