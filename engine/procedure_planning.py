@@ -52,6 +52,7 @@ class PlanningService:
         self._busy = 0
         self._idle = threading.Condition()
         self._thread: Optional[threading.Thread] = None
+        self._stopping = threading.Event()
         self._watched: set[str] = set()
         self._slices: dict[str, PlanSlicesEvent] = {}
         self._slices_ids = 0
@@ -61,6 +62,7 @@ class PlanningService:
     # -- plumbing ---------------------------------------------------------------------------
     def start(self) -> None:
         if self._thread is None:
+            self._stopping.clear()
             self._unsub = self.plans.subscribe(lambda info: self._put(("_changed", info)))
             self._thread = threading.Thread(target=self._run, name="planning", daemon=True)
             self._thread.start()
@@ -70,6 +72,7 @@ class PlanningService:
         self._unsub()
         if self._thread is None:
             return True
+        self._stopping.set()
         self._q.put(None)
         self._thread.join(timeout)      # an automatic plan under way finishes first (< 1 s)
         ok = not self._thread.is_alive()
@@ -237,10 +240,13 @@ class PlanningService:
                             "foramina first, then compute the automatic plan")
 
     def _wait_assessor(self, side: str, task: str):
+        """The assessor, waiting up to WAIT_FOR_MAP_S for it (a stop ends the wait)."""
         a = self._assessor(0.0)
         if a is None:
             self._progress(side, task, "waiting for the CT's distance map ...", 0.0)
-            a = self._assessor(WAIT_FOR_MAP_S)
+            deadline = time.monotonic() + WAIT_FOR_MAP_S
+            while a is None and not self._stopping.is_set() and time.monotonic() < deadline:
+                a = self._assessor(0.2)
         return a
 
     # -- publishing ---------------------------------------------------------------------------

@@ -231,3 +231,34 @@ def test_a_ct_without_plans_first_click_then_automatic_from_it(cfg_ct, tmp_path)
         assert [x["source"] for x in r.journal()] == ["picked", "script", "auto"]
     finally:
         r.stack.stop()
+
+
+def test_without_a_distance_map_plans_are_set_unassessed_and_auto_says_why(monkeypatch):
+    """The worker alone, its assessor never built (a CT whose map failed): a set plan is
+    kept without clearance or diameters; the automatic plan refuses with the reason."""
+    from types import SimpleNamespace
+
+    import engine.procedure_planning as pp
+    from engine.ct.volume import Volume
+    from engine.plan_state import CurrentPlans
+
+    monkeypatch.setattr(pp, "WAIT_FOR_MAP_S", 0.3)
+    ct = SimpleNamespace(volume=Volume(np.zeros((8, 8, 8), np.float32), np.eye(4), {"format": "phantom"}), plans=None)
+    owner = CurrentPlans.from_loaded(ct)
+    got = []
+    svc = pp.PlanningService(ct, owner, got.append, lambda timeout: None)
+    svc.start()
+    try:
+        svc.do("plan_set", {"side": "left", "entry": [1, 2, 3], "target": [1, -90, 3]})
+        svc.do("plan_auto", "left")
+        assert svc.wait_until_idle(10)
+    finally:
+        assert svc.stop()
+    plan = owner.get("left")
+    assert plan.source == "script" and plan.clearance_mm is None and "max_safe_diameter_mm" not in plan.details
+    ev = [e for e in got if isinstance(e, PlanEvent) and e.side == "left" and e.known][-1]
+    assert ev.diameters_mm is None and ev.clearance_mm is None and ev.length_mm == pytest.approx(92.0)
+    auto = [e for e in got if isinstance(e, PlanProgressEvent) and e.task == "auto" and e.done][-1]
+    assert not auto.ok and "distance map is not built" in auto.text
+    waits = [e for e in got if isinstance(e, PlanProgressEvent) and "waiting for the CT's distance map" in e.text]
+    assert len(waits) == 2                                          # said for each task that waited
