@@ -1,1 +1,1 @@
-"""Non-modal windows the console opens from its menu (the set-up wizards)."""
+"""Non-modal windows the console opens from its menu (set-up wizards, planning): the procedure never waits on one."""
