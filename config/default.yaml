@@ -63,8 +63,8 @@ tracking:
     seed: 0
     ct_center_in_room_mm: [0.0, 0.0, 1000.0]   # prone, head toward room +x; the CT centre lies here
   igtl:                     # OpenIGTLink client limits (engine/tracking/igtl_client.py)
-    max_body_bytes: 67108864          # any message (64 MiB: images)
-    max_transform_body_bytes: 65536   # TRANSFORM with its metadata
+    max_body_bytes: 67108864          # IMAGE, VIDEO and the other bulk types (64 MiB)
+    max_transform_body_bytes: 65536   # every other type: TRANSFORM, TDATA, STATUS, STRING, unknown
     queue_size: 10000
     connect_timeout_s: 2.0
     read_timeout_s: 2.0     # a message that has begun must finish within this

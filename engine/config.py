@@ -118,8 +118,8 @@ class SimTracking:
 class IgtlTracking:
     """OpenIGTLink client limits: message sizes, queue, timeouts, reconnect back-off."""
 
-    max_body_bytes: Annotated[int, Range(64, 1 << 30)] = 64 << 20   # any message (images)
-    max_transform_body_bytes: Annotated[int, Range(48, 1 << 20)] = 65536  # TRANSFORM (+ metadata)
+    max_body_bytes: Annotated[int, Range(64, 1 << 30)] = 64 << 20   # bulk types (IMAGE, ...)
+    max_transform_body_bytes: Annotated[int, Range(48, 1 << 20)] = 65536  # all other types
     queue_size: Annotated[int, Range(16, 1_000_000)] = 10000
     connect_timeout_s: Annotated[float, Range(0.01, 60)] = 2.0
     read_timeout_s: Annotated[float, Range(0.01, 60)] = 2.0      # a started message must finish

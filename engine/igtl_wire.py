@@ -8,13 +8,23 @@ fixed point seconds, body size, CRC-64 ECMA-182 of the body — polynomial
 0x42F0E1EBA9EA3693, as in OpenIGTLink's ``igtl_util.c``; pyigtl's ``CRC64``), then the body.
 Header versions 1 and 2 are accepted (protocol version 3 still sends header version 2); a
 version-2 body carries a 12-byte extended header, the content, then metadata.
-Bounded: a body may not exceed the caller's limit for its type, checked before a byte of
-it is read, so a header can never make us allocate what it merely claims.
+Bounded: a body may not exceed the caller's limit for its type (:func:`body_limit`),
+checked before a byte of it is read, and nothing is allocated for what a header merely
+claims: a body grows with what arrives, read in chunks of at most ``CHUNK`` bytes, so a
+reader holds at most what actually arrived plus one chunk. A message the caller does not
+want (``keep``: its type or device) is read into a fixed scratch buffer and dropped, never held, CRC unchecked.
+
+Limits by type: the bulk types a PLUS server may send on the same connection as its
+transforms (IMAGE, VIDEO, NDARRAY, POLYDATA, ... :data:`BULK_TYPES`) up to
+``max_body_bytes``; every other type (TRANSFORM, TDATA, STATUS, STRING, unknown names) up
+to ``max_transform_body_bytes`` (64 KiB), so a small-message type claiming megabytes is
+garbage (resync) instead of megabytes read.
 
 Errors: :class:`WireError` with ``resync=True`` means the stream cannot be trusted past
 this point (garbage header, oversize body, truncation): close and reconnect — OpenIGTLink
 has no sync marker. ``resync=False`` (a bad CRC) means the message was consumed whole and
-may be dropped while the stream goes on. Content decoders raise ``ValueError``.
+may be dropped while the stream goes on. ``kind`` names the rejection for counters
+(:data:`WIRE_KINDS`). Content decoders raise ``ValueError``.
 Any thread; each socket read by one thread.
 """
 
@@ -40,18 +50,29 @@ TRANSFORM = struct.Struct(">12f")           # R11 R21 R31 R12 R22 R32 R13 R23 R3
 TDATA_ELEMENT = struct.Struct(">20sBB12f")  # name, type, reserved, the TRANSFORM's 12 floats: 70 bytes
 HEADER_VERSIONS = (1, 2)
 TDATA_TYPES = {1: "tracker", 2: "6d", 3: "3d", 4: "5d"}
+CHUNK = 64 * 1024                           # the most one recv may add beyond what arrived
+# types whose bodies are legitimately large (OpenIGTLink v2/v3 type names)
+BULK_TYPES = frozenset({"IMAGE", "VIDEO", "NDARRAY", "POLYDATA", "IMGMETA", "LBMETA", "COLORT",
+                        "VIDEOMETA", "TRAJ", "POINT"})
+WIRE_KINDS = ("bad_header", "oversize", "truncated", "bad_crc")
 
-__all__ = ["EXT_HEADER", "HEADER", "HEADER_VERSIONS", "Header", "TRANSFORM", "WireError",
-           "client_loop", "decode_tdata", "decode_transform", "parse_header", "parse_metadata",
-           "read_message", "recv_exact", "split_body"]
+__all__ = ["BULK_TYPES", "CHUNK", "EXT_HEADER", "HEADER", "HEADER_VERSIONS", "Header", "TRANSFORM",
+           "WIRE_KINDS", "WireError", "body_limit", "client_loop", "decode_tdata", "decode_transform",
+           "discard_exact", "parse_header", "parse_metadata", "read_message", "recv_exact", "split_body"]
 
 
 class WireError(Exception):
-    """A framing problem: ``reason``; ``resync`` (reconnect) or not; ``device`` when known."""
+    """A framing problem: ``reason``; ``resync`` (reconnect) or not; ``device`` when known;
+    ``kind`` one of :data:`WIRE_KINDS`."""
 
-    def __init__(self, reason: str, resync: bool, device: str | None = None):
+    def __init__(self, reason: str, resync: bool, device: str | None = None, kind: str = "bad_header"):
         super().__init__(reason)
-        self.reason, self.resync, self.device = reason, resync, device
+        self.reason, self.resync, self.device, self.kind = reason, resync, device, kind
+
+
+def body_limit(mtype: str, settings: IgtlTracking) -> int:
+    """The largest body accepted for a message of type ``mtype`` (see the module doc)."""
+    return settings.max_body_bytes if mtype in BULK_TYPES else settings.max_transform_body_bytes
 
 
 @dataclass(frozen=True)
@@ -82,52 +103,104 @@ def parse_header(raw: bytes, limit_for: Callable[[str], int]) -> Header:
         raise WireError("bad header (garbage bytes?)", resync=True)
     limit = limit_for(mtype_s)
     if size > limit:
-        raise WireError(f"body of {size} bytes over the {limit}-byte limit for {mtype_s}", True, device)
+        raise WireError(f"body over the limit ({size} bytes declared, limit {limit} for {mtype_s})", True, device,
+                        kind="oversize")
     ts = sec + frac / 4294967296.0 if (sec or frac) else None
     return Header(version, mtype_s, device, ts, size, crc)
 
 
 def recv_exact(sock: socket.socket, n: int, stop: threading.Event, read_timeout_s: float,
-               idle_ok: bool) -> bytes | None:
+               idle_ok: bool) -> bytes | bytearray | None:
     """Exactly ``n`` bytes; None on stop or a clean close before any byte when ``idle_ok``.
 
-    The socket must have a short timeout (e.g. 0.1 s) so ``stop`` is seen. Waiting idle for
-    a header is unbounded; once a message has begun, ``read_timeout_s`` without progress or
-    a close is truncation (WireError, resync)."""
+    Holds only what arrived: each recv asks for at most :data:`CHUNK` bytes. The socket
+    must have a short timeout (e.g. 0.1 s) so ``stop`` is seen. Waiting idle for a header
+    is unbounded; once a message has begun, ``read_timeout_s`` without progress or a close
+    is truncation (WireError, resync)."""
     buf = bytearray()
     last = time.monotonic()
     while len(buf) < n:
+        chunk = _recv_some(sock, min(n - len(buf), CHUNK), stop, read_timeout_s, last,
+                           started=bool(buf) or not idle_ok)
+        if chunk is None:
+            return None
+        if not buf and len(chunk) == n:
+            return chunk                        # the usual case: one recv, no copy
+        buf += chunk
+        last = time.monotonic()
+    return buf
+
+
+def discard_exact(sock: socket.socket, n: int, stop: threading.Event, read_timeout_s: float) -> bool:
+    """Read and drop ``n`` bytes through a fixed :data:`CHUNK` buffer (a body we do not
+    want, never held). False on stop; WireError (truncated, resync) as :func:`recv_exact`."""
+    scratch = bytearray(min(n, CHUNK))
+    view = memoryview(scratch)
+    left = n
+    last = time.monotonic()
+    while left > 0:
+        if stop.is_set():
+            return False
+        try:
+            got = sock.recv_into(view[:min(left, CHUNK)])
+        except socket.timeout:
+            if time.monotonic() - last > read_timeout_s:
+                raise WireError("truncated message (stalled)", resync=True, kind="truncated") from None
+            continue
+        except OSError as exc:             # reset by the peer
+            if stop.is_set():
+                return False
+            raise WireError(f"truncated message ({exc.strerror or 'connection reset'})", resync=True,
+                            kind="truncated") from None
+        if got == 0:
+            raise WireError("truncated message (connection closed)", resync=True, kind="truncated")
+        left -= got
+        last = time.monotonic()
+    return True
+
+
+def _recv_some(sock, want: int, stop, read_timeout_s: float, last: float, started: bool):
+    """One non-empty recv of at most ``want`` bytes; None on stop, or a close or reset before
+    the message started; WireError (truncated) on a stall, close or reset after."""
+    while True:
         if stop.is_set():
             return None
         try:
-            chunk = sock.recv(min(n - len(buf), 1 << 20))
+            chunk = sock.recv(want)
         except socket.timeout:
-            if (buf or not idle_ok) and time.monotonic() - last > read_timeout_s:
-                raise WireError("truncated message (stalled)", resync=True) from None
+            if started and time.monotonic() - last > read_timeout_s:
+                raise WireError("truncated message (stalled)", resync=True, kind="truncated") from None
             continue
-        except OSError:
+        except OSError as exc:             # reset by the peer
+            if started and not stop.is_set():
+                raise WireError(f"truncated message ({exc.strerror or 'connection reset'})", resync=True,
+                                kind="truncated") from None
             return None
-        if not chunk:
-            if buf or not idle_ok:
-                raise WireError("truncated message (connection closed)", resync=True)
-            return None
-        buf += chunk
-        last = time.monotonic()
-    return bytes(buf)
+        if chunk:
+            return chunk
+        if started:
+            raise WireError("truncated message (connection closed)", resync=True, kind="truncated")
+        return None
 
 
 def read_message(sock: socket.socket, stop: threading.Event, limit_for: Callable[[str], int],
-                 read_timeout_s: float) -> tuple[Header, bytes] | None:
-    """The next whole message, size-limited and CRC-checked; None on stop or clean close."""
+                 read_timeout_s: float, keep: Callable[[Header], bool] = lambda head: True
+                 ) -> tuple[Header, bytes | bytearray | None] | None:
+    """The next whole message, size-limited and CRC-checked; None on stop or clean close.
+
+    A message whose header ``keep`` refuses (a type or device the caller does not use) is
+    read past and returned with body None (its CRC is not checked: nothing of it is used)."""
     raw = recv_exact(sock, HEADER.size, stop, read_timeout_s, idle_ok=True)
     if raw is None:
         return None
-    head = parse_header(raw, limit_for)
+    head = parse_header(bytes(raw), limit_for)
+    if not keep(head):
+        return (head, None) if discard_exact(sock, head.body_size, stop, read_timeout_s) else None
     body = recv_exact(sock, head.body_size, stop, read_timeout_s, idle_ok=False)
     if body is None:
         return None
     if CRC64(body) != head.crc:
-        raise WireError("bad CRC", resync=False, device=head.device)
+        raise WireError("bad CRC", resync=False, device=head.device, kind="bad_crc")
     return head, body
 
 

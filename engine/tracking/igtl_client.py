@@ -1,13 +1,15 @@
 """OpenIGTLink tracking client: TRANSFORM and TDATA from a tracker (PLUS, Slicer), on our clock.
 
 We connect out to ``HOST:PORT`` (nothing listens); the bytes are read and checked by
-``engine.igtl_wire`` (bounded reads, body limits — ``max_transform_body_bytes`` for
-TRANSFORM and TDATA —, CRC-64, header versions 1 and 2). This module keeps the tracking
-logic: which devices are ours, what a message means, and the clock.
+``engine.igtl_wire`` (bounded reads, body limits by type — ``max_transform_body_bytes`` for
+TRANSFORM, TDATA and other small types, ``max_body_bytes`` for the bulk types (IMAGE, ...)
+a PLUS server may stream on the same connection —, CRC-64, header versions 1 and 2). This
+module keeps the tracking logic: which devices are ours, what a message means, and the clock.
 
 - **Messages**: TRANSFORM (one device) and TDATA (PLUS's tracking data: several tools in
-  one message, each element named). Other types (STATUS, STRING, IMAGE, ...) are counted
-  as ``ignored``. A TRANSFORM whose v2 metadata says ``TransformStatus`` is not OK (PLUS:
+  one message, each element named). Other types (STATUS, STRING, IMAGE, unknown names)
+  are read past without being held (a 60 MB IMAGE costs a 64 KiB buffer) and counted as
+  ``ignored``. A TRANSFORM whose v2 metadata says ``TransformStatus`` is not OK (PLUS:
   tool out of view) becomes a not-visible sample.
 - **Devices**: with ``devices`` given (the configured markers), any other name is
   ignored, logged once, and listed in :attr:`unknown_devices`; PLUS streams
@@ -20,7 +22,11 @@ logic: which devices are ours, what a message means, and the clock.
   above the fastest message seen. :meth:`clock_status` says which, with offset and jitter.
 - **Bad input** is counted and the client keeps running: an untrustworthy stream (garbage,
   oversize, truncation) is closed and reconnected; a bad CRC, a malformed content, NaN or a
-  non-rigid matrix drops that message (counted for its device when known).
+  non-rigid matrix drops that message (counted for its device when known). Each rejection
+  is also counted by kind in ``stats().extra`` (:data:`REJECT_KINDS`, keys
+  ``rejected_<kind>``); poses of devices that are not ours count as ``ignored_device``.
+  Only a message that yields a pose (or a tracker's not-visible report) of ours feeds the
+  clock estimate: a malformed message's timestamp never moves our clock.
 
 Reconnects back off exponentially (``reconnect_min_s`` doubling to ``reconnect_max_s``),
 reset once a connection delivers a valid pose. Staleness is the watchdog's job
@@ -30,7 +36,9 @@ runs on "igtl-client".
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 import socket
 import threading
 import time
@@ -39,13 +47,15 @@ from typing import Callable, Iterable
 
 from engine.clock_sync import ClockOffset, ClockSyncStatus
 from engine.config import IgtlTracking
-from engine.igtl_wire import (WireError, client_loop, decode_tdata, decode_transform, read_message,
-                              split_body)
+from engine.igtl_wire import (WIRE_KINDS, WireError, body_limit, client_loop, decode_tdata,
+                              decode_transform, read_message, split_body)
 from engine.tracking.source import PoseSample, TrackingSource
 
 log = logging.getLogger(__name__)
 
 TRACKING_TYPES = ("TRANSFORM", "TDATA")
+# how a message can be refused: the framing's kinds, then the content's
+REJECT_KINDS = WIRE_KINDS + ("malformed", "nan", "non_rigid")
 
 
 class IgtlClient(TrackingSource):
@@ -105,8 +115,10 @@ class IgtlClient(TrackingSource):
             self._set_extra("connects" if what == "connected" else "connect_failures", 1, add=True)
 
     def _limit(self, mtype: str) -> int:
-        s = self.settings
-        return s.max_transform_body_bytes if mtype in TRACKING_TYPES else s.max_body_bytes
+        return body_limit(mtype, self.settings)
+
+    def _count(self, kind: str) -> None:
+        self._set_extra(f"rejected_{kind}" if kind in REJECT_KINDS else kind, 1, add=True)
 
     def _session(self, sock: socket.socket) -> bool:
         """Read messages until the peer closes, the stream breaks or we stop; True if a
@@ -114,8 +126,10 @@ class IgtlClient(TrackingSource):
         got = False
         while not self._stop.is_set():
             try:
-                msg = read_message(sock, self._stop, self._limit, self.settings.read_timeout_s)
+                msg = read_message(sock, self._stop, self._limit, self.settings.read_timeout_s,
+                                   keep=lambda head: head.type in TRACKING_TYPES)
             except WireError as exc:
+                self._count(exc.kind)
                 if exc.resync:
                     self._reject(exc.reason)
                     return got
@@ -124,11 +138,10 @@ class IgtlClient(TrackingSource):
             if msg is None:
                 return got
             head, body = msg
-            if head.type not in TRACKING_TYPES:
-                self._set_extra("ignored", 1, add=True)
+            if body is None:
+                self._count("ignored")
                 continue
-            t, latency = self.clock_offset.map(head.timestamp, self.clock())
-            got = self._on_message(head, body, t, latency) or got
+            got = self._on_message(head, body, self.clock()) or got
         return got
 
     def _known(self, device: str | None) -> str | None:
@@ -148,7 +161,8 @@ class IgtlClient(TrackingSource):
         with self._qlock:
             return tuple(sorted(self._unknown))
 
-    def _on_message(self, head, body: bytes, t: float, latency: float | None) -> bool:
+    def _on_message(self, head, body, t_receive: float) -> bool:
+        """Decode, validate and queue one TRANSFORM / TDATA; True if a valid pose of ours came."""
         try:
             content, meta = split_body(head, body)
             if head.type == "TDATA":
@@ -156,22 +170,30 @@ class IgtlClient(TrackingSource):
             else:
                 tools = [(head.device, decode_transform(content))]
         except ValueError as exc:
+            self._count("malformed")
             self._reject(f"malformed {head.type} ({exc})", self._known(head.device) if head.type ==
                          "TRANSFORM" else None)
             return False
         status = meta.get("TransformStatus", "OK").upper()
-        got = False
+        out: list[PoseSample] = []
         for name, m in tools:
             if self._known(name) is None:
+                self._count("ignored_device")
                 continue
             if head.type == "TRANSFORM" and status != "OK":
-                self._push(self._not_visible(name, t, f"tracker reports {status}", latency))
+                out.append(self._not_visible(name, 0.0, f"tracker reports {status}"))
                 continue
-            s = self._accept(name, m, t, latency)
-            if s is not None:
-                self._push(s)
-                got = True
-        return got
+            s = self._accept(name, m, 0.0)
+            if s is None:
+                self._count("nan" if not all(math.isfinite(x) for row in m for x in row) else "non_rigid")
+            else:
+                out.append(s)
+        if not out:
+            return False
+        t, latency = self.clock_offset.map(head.timestamp, t_receive)
+        for s in out:
+            self._push(dataclasses.replace(s, t=float(t), latency_s=latency))
+        return any(s.valid for s in out)
 
     def _push(self, s: PoseSample) -> None:
         with self._qlock:

@@ -1,13 +1,16 @@
 """OpenIGTLink IMAGE source: X-rays streamed by a C-arm bridge or PLUS, as XRayImages.
 
 We connect out to ``xray.igtl.server`` (nothing listens) with the shared framing of
-``engine.igtl_wire``: bounded reads, the body size limited to ``tracking.igtl.max_body_bytes``
-(TRANSFORMs to ``max_transform_body_bytes``), CRC-64 checked, header v1 and v2. Other
-message types are skipped; IMAGE messages from ``xray.igtl.device`` (any, if empty) are
+``engine.igtl_wire``: bounded reads that hold only what arrived, the body size limited to
+``tracking.igtl.max_body_bytes`` for IMAGE and the other bulk types, to
+``max_transform_body_bytes`` for the rest, CRC-64 checked, header v1 and v2. Other message
+types, and IMAGEs of other devices, are read past without being held (``skipped``); IMAGE
+messages from ``xray.igtl.device`` (any, if empty) are
 unpacked with pyigtl and must hold one 2D single-component frame (a (1, H, W) volume or
 pyigtl's 2D layout); uint16 stays uint16, other scalar types become float32.
 A bad message is counted and dropped; a stream that cannot be trusted (garbage header,
 oversize body, truncation) is closed and reconnected, backing off as ``tracking.igtl`` says.
+``reject_kinds`` counts the rejections by kind (the wire's kinds, then ``malformed``).
 
 Orientation: IGTL's i axis is the image's columns, j its rows; then ``image_to_detector``.
 Pixel spacing (the ijk-to-world column norms; exactly 1 mm is taken as "not given", pyigtl's
@@ -30,7 +33,7 @@ import numpy as np
 
 from engine.clock_sync import ClockOffset
 from engine.config import Config
-from engine.igtl_wire import WireError, client_loop, read_message
+from engine.igtl_wire import WIRE_KINDS, WireError, body_limit, client_loop, read_message
 from engine.xray.source import XRayImage, XRayImportError, XRaySource, geometry_warnings, into_detector
 
 
@@ -77,6 +80,7 @@ class IgtlImageSource(XRaySource):
         self._thread: threading.Thread | None = None
         self.connected = False
         self.skipped = 0
+        self.reject_kinds = dict.fromkeys(WIRE_KINDS + ("malformed",), 0)   # reader thread writes
 
     @classmethod
     def from_config(cls, cfg: Config, **kw) -> "IgtlImageSource":
@@ -103,14 +107,19 @@ class IgtlImageSource(XRaySource):
         self.connected = what == "connected"
 
     def _limit(self, mtype: str) -> int:
-        return self.limits.max_transform_body_bytes if mtype == "TRANSFORM" else self.limits.max_body_bytes
+        return body_limit(mtype, self.limits)
+
+    def _wanted(self, head) -> bool:
+        return head.type == "IMAGE" and (not self.device or head.device == self.device)
 
     def _session(self, sock) -> bool:
         got = False
         while not self._stop.is_set():
             try:
-                msg = read_message(sock, self._stop, self._limit, self.limits.read_timeout_s)
+                msg = read_message(sock, self._stop, self._limit, self.limits.read_timeout_s,
+                                   keep=self._wanted)
             except WireError as exc:
+                self.reject_kinds[exc.kind] += 1
                 self._reject(exc.reason, f"message from {exc.device or '?'}")
                 if exc.resync:
                     return got
@@ -118,7 +127,7 @@ class IgtlImageSource(XRaySource):
             if msg is None:
                 return got
             head, body = msg
-            if head.type != "IMAGE" or (self.device and head.device != self.device):
+            if body is None:
                 self.skipped += 1
                 continue
             got = self._on_image(head, body) or got
@@ -130,6 +139,7 @@ class IgtlImageSource(XRaySource):
         try:
             arr, meta = decode_image(fields, body)
         except XRayImportError as exc:
+            self.reject_kinds["malformed"] += 1
             self._reject(exc.reason, f"IMAGE from {head.device}")
             return False
         spacing = meta["pixel_spacing_mm"]

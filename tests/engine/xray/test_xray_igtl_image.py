@@ -3,7 +3,6 @@
 import dataclasses
 import socket
 import struct
-import threading
 import time
 
 import numpy as np
@@ -12,6 +11,7 @@ import pytest
 
 from engine.config import IgtlTracking
 from engine.xray.igtl_image import IgtlImageSource
+from peers.one_shot import OneShotServer
 
 FAST = IgtlTracking(reconnect_min_s=0.02, reconnect_max_s=0.1, read_timeout_s=0.3, connect_timeout_s=0.5)
 
@@ -23,40 +23,6 @@ def wait_for(cond, timeout=5.0):
             return True
         time.sleep(0.01)
     return cond()
-
-
-class OneShotServer:
-    """Accepts one connection on 127.0.0.1, sends ``payload``, then waits for the client to go."""
-
-    def __init__(self, payload: bytes):
-        self.sock = socket.create_server(("127.0.0.1", 0))
-        self.port = self.sock.getsockname()[1]
-        self.payload = payload
-        self.thread = threading.Thread(target=self._serve, name="test-igtl-image-server")
-        self.thread.start()
-
-    def _serve(self):
-        self.sock.settimeout(5.0)
-        try:
-            conn, _ = self.sock.accept()
-        except OSError:
-            return
-        with conn:
-            conn.sendall(self.payload)
-            conn.settimeout(0.05)
-            end = time.monotonic() + 5.0
-            while time.monotonic() < end:
-                try:
-                    if conn.recv(1024) == b"":
-                        return
-                except socket.timeout:
-                    continue
-                except OSError:
-                    return
-
-    def close(self):
-        self.sock.close()
-        self.thread.join(6.0)
 
 
 def image_msg(arr, device="XRay", ts=1_700_000_000.25, spacing=None, version=1, metadata=None):
