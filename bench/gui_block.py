@@ -21,26 +21,41 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=30.0)
-    ap.add_argument("--config", default=str(ROOT / "config" / "default.yaml"))
-    args = ap.parse_args()
+def open_console(config: str, prefix: str):
+    """``(app, capp)``: the real console on ``config``, its session in a fresh temporary
+    folder, running (the CT loaded, the stack started); ``(app, None)`` if it did not start."""
     import dataclasses
     import tempfile
 
     from console.app import ConsoleApp, make_app
     from engine.config import load_config
-    from engine.ct.phantom import view_direction, view_target
 
-    cfg = load_config(args.config)
-    tmp = tempfile.mkdtemp(prefix="xg-gui-bench-")
+    cfg = load_config(config)
+    tmp = tempfile.mkdtemp(prefix=prefix)
     cfg = dataclasses.replace(cfg, session=dataclasses.replace(cfg.session, folder=tmp, min_free_gb=0.0))
     app = make_app()
     capp = ConsoleApp(cfg)
     capp.win.resize(1900, 1050)
     capp.start()
-    if not capp.wait_until_running():
+    return app, (capp if capp.wait_until_running() else None)
+
+
+def close_console(app, capp) -> None:
+    capp.win.close()
+    app.processEvents()
+    capp.shutdown()
+    capp.win.view3d.close_vtk()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--config", default=str(ROOT / "config" / "default.yaml"))
+    args = ap.parse_args()
+    from engine.ct.phantom import view_direction, view_target
+
+    app, capp = open_console(args.config, "xg-gui-bench-")
+    if capp is None:
         print(json.dumps({"error": "console did not start"}))
         return 1
     c, stack = capp.controller, capp.stack
@@ -70,10 +85,7 @@ def main() -> int:
     out = {"seconds": args.seconds, "max_block_ms": c.block_meter.max_block_s * 1e3,
            "preview_frames": c.frames - frames0, "preview_fps": (c.frames - frames0) / args.seconds,
            "bridge_coalesced": c.bridge.dropped_stale}
-    capp.win.close()
-    app.processEvents()
-    capp.shutdown()
-    capp.win.view3d.close_vtk()
+    close_console(app, capp)
     print(json.dumps(out))
     return 0
 

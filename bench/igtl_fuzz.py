@@ -164,7 +164,11 @@ def fuzz(mutated: int, seed: int = 0, mode: str = "tracking", settings=None, mem
         t0 = time.monotonic()
         rx.src.start()
         last_log = t0
-        while peer.poll() is None and time.monotonic() - t0 < timeout_s:
+        books_line: list[str] = []          # read as it comes: the books are bigger than a pipe
+        reader = threading.Thread(target=lambda: books_line.append(peer.stdout.readline()),
+                                  name="fuzz-books", daemon=True)
+        reader.start()
+        while reader.is_alive() and time.monotonic() - t0 < timeout_s:
             got.drain(rx, t0)
             time.sleep(0.005)
             if time.monotonic() - last_log > 2.0:
@@ -172,7 +176,8 @@ def fuzz(mutated: int, seed: int = 0, mode: str = "tracking", settings=None, mem
                 last_log = time.monotonic()
                 log(f"  {time.monotonic() - t0:.0f} s: {sum(got.count.values())} valid deliveries, "
                     f"{rx.counters().get('connects', '?')} connections")
-        books = json.loads(peer.stdout.readline() or "{}")
+        reader.join(5.0)
+        books = json.loads(books_line[0] if books_line and books_line[0] else "{}")
         end = time.monotonic() + 5.0
         while not rx.reconnecting(books.get("connections", 0)) and time.monotonic() < end:
             time.sleep(0.01)

@@ -174,6 +174,24 @@ def show_splash():
     return splash
 
 
+def quit_on_signals(app, on_signal=None):
+    """SIGTERM and SIGINT end the console as closing its window does: ``on_signal(name)``
+    (default: quit the Qt loop), so the caller's shutdown stops the stack and the session
+    journals ``closed``. Python runs a signal handler only when it gets the GIL back from Qt;
+    a 200 ms timer gives it that chance while the loop waits. Returns the timer (keep it)."""
+    import signal
+
+    from PySide6.QtCore import QTimer
+
+    act = on_signal or (lambda name: app.quit())
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, lambda signum, _frame: act(signal.Signals(signum).name))
+    timer = QTimer(app)
+    timer.timeout.connect(lambda: None)
+    timer.start(200)
+    return timer
+
+
 def run_console(cfg: Config, screenshot: str | None = None) -> int:
     """Open the console; with ``screenshot``, save a composed screenshot once the CT shows
     and the first preview arrived (or after 10 s), then exit."""
@@ -198,6 +216,7 @@ def run_console(cfg: Config, screenshot: str | None = None) -> int:
                 QTimer.singleShot(100, when_ready)
         capp.win.ready.connect(lambda: QTimer.singleShot(100, when_ready))
     capp.start()
+    _timer = quit_on_signals(app)    # noqa: F841 - alive while the loop runs
     rc = app.exec()
     capp.shutdown()
     capp.win.view3d.close_vtk()

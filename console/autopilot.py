@@ -28,16 +28,19 @@ BUTTON_ACTIONS = ("capture", "accept", "reject", "retake", "back", "next", "star
 class ConsoleOperator(HeadlessOperator):
     """The Operator on the console: ``act`` clicks; ``elapse`` also lets the GUI draw."""
 
-    def __init__(self, capp, clock: ManualClock, shots_dir: Path, app):
+    def __init__(self, capp, clock: ManualClock, shots_dir: Path, app, signalled: list | None = None):
         super().__init__(capp.stack, clock)
         self.capp, self.app, self.shots_dir = capp, app, shots_dir
         self.n = 0
         self.screenshots: list[str] = []
+        self.signalled = [] if signalled is None else signalled   # SIGTERM / SIGINT names: stop cleanly
 
     def _pump(self, ms: int = 5):
         from PySide6.QtTest import QTest
 
         QTest.qWait(ms)
+        if self.signalled:
+            raise AutopilotError(f"stopped by {self.signalled[0]}")
 
     def _widget_for(self, action: str, arg):
         bar = self.capp.win.workflow_bar
@@ -119,26 +122,31 @@ def run_console_autopilot(args) -> int:
         ct, out, session_dir = prepare(cfg, args.out, sides)
     except AutopilotSetupError as exc:
         raise UsageError(str(exc)) from None
-    from console.app import ConsoleApp, make_app
+    from console.app import ConsoleApp, make_app, quit_on_signals
 
     t0 = time.perf_counter()
     app = make_app()
     clock = ManualClock()
     capp = ConsoleApp(cfg, session_folder=session_dir, clock=clock, ct=ct)
+    signalled: list[str] = []
+    _timer = quit_on_signals(app, signalled.append)   # noqa: F841 - the script stops at its next step
     capp.win.fit_screen()
     capp.start()
     if not capp.wait_until_running():
         raise UsageError("the console did not start (see its banner)")
     shots_dir = out / "screenshots"
     shots_dir.mkdir(parents=True, exist_ok=True)
-    op = ConsoleOperator(capp, clock, shots_dir, app)
+    op = ConsoleOperator(capp, clock, shots_dir, app, signalled)
     from PySide6.QtGui import QCursor
 
     QCursor.setPos(capp.win.mapToGlobal(capp.win.rect().bottomLeft()))   # the pointer off the images
     try:
-        op.elapse(1.0)
-        op.screenshot("start")
-        error, log = run_script(op, ct.plans, sides, args.seed)
+        try:
+            op.elapse(1.0)
+            op.screenshot("start")
+            error, log = run_script(op, ct.plans, sides, args.seed)
+        except AutopilotError as exc:          # a signal before the script began
+            error, log = exc.reason, []
         op.screenshot("end")
     finally:
         op.close()
