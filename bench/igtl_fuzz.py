@@ -29,8 +29,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import tracemalloc
@@ -64,6 +66,8 @@ class Receiver:
     def __init__(self, mode: str, port: int, settings):
         from peers.igtl_fuzzer import DEVICES, IMAGE_DEVICE
 
+        import pyigtl  # noqa: F401 - imported lazily by the IMAGE decoder; not part of the measurement
+
         self.mode = mode
         if mode == "tracking":
             from engine.tracking.igtl_client import IgtlClient
@@ -94,8 +98,8 @@ class Receiver:
         out["skipped"] = self.src.skipped
         return out
 
-    def reconnecting(self, connects: int) -> bool:
-        """True once the reader finished ``connects`` connections and tries again."""
+    def reconnecting(self) -> bool:
+        """True once the reader finished its last connection (the peer has gone) and tries again."""
         if self.mode == "tracking":
             return self.src.stats().extra.get("connect_failures", 0) > 0
         return not self.src.connected
@@ -151,8 +155,10 @@ def fuzz(mutated: int, seed: int = 0, mode: str = "tracking", settings=None, mem
     errors: list[str] = []
     old_hook = threading.excepthook
     threading.excepthook = lambda a: errors.append(f"{a.thread.name}: {a.exc_type.__name__}: {a.exc_value}")
+    books_file = Path(tempfile.mkdtemp(prefix="igtl-fuzz-")) / "books.json"
     peer = subprocess.Popen([sys.executable, str(PEER), "--mutated", str(mutated), "--seed", str(seed),
-                             "--mode", mode], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+                             "--mode", mode, "--books", str(books_file)], stdout=subprocess.PIPE, text=True,
+                            cwd=ROOT)
     try:
         port = json.loads(peer.stdout.readline())["port"]
         rx = Receiver(mode, port, settings)
@@ -164,11 +170,7 @@ def fuzz(mutated: int, seed: int = 0, mode: str = "tracking", settings=None, mem
         t0 = time.monotonic()
         rx.src.start()
         last_log = t0
-        books_line: list[str] = []          # read as it comes: the books are bigger than a pipe
-        reader = threading.Thread(target=lambda: books_line.append(peer.stdout.readline()),
-                                  name="fuzz-books", daemon=True)
-        reader.start()
-        while reader.is_alive() and time.monotonic() - t0 < timeout_s:
+        while peer.poll() is None and time.monotonic() - t0 < timeout_s:
             got.drain(rx, t0)
             time.sleep(0.005)
             if time.monotonic() - last_log > 2.0:
@@ -176,10 +178,8 @@ def fuzz(mutated: int, seed: int = 0, mode: str = "tracking", settings=None, mem
                 last_log = time.monotonic()
                 log(f"  {time.monotonic() - t0:.0f} s: {sum(got.count.values())} valid deliveries, "
                     f"{rx.counters().get('connects', '?')} connections")
-        reader.join(5.0)
-        books = json.loads(books_line[0] if books_line and books_line[0] else "{}")
         end = time.monotonic() + 5.0
-        while not rx.reconnecting(books.get("connections", 0)) and time.monotonic() < end:
+        while not rx.reconnecting() and time.monotonic() < end:
             time.sleep(0.01)
         time.sleep(0.05)
         got.drain(rx, t0)
@@ -190,12 +190,14 @@ def fuzz(mutated: int, seed: int = 0, mode: str = "tracking", settings=None, mem
         rss_peak = max(rss_peak, rss_mb())
         counters = rx.counters()
         rx.src.stop()
+        books = json.loads(books_file.read_text()) if books_file.exists() else {}
     finally:
         threading.excepthook = old_hook
         if peer.poll() is None:
             peer.kill()
         peer.wait(10)
         peer.stdout.close()
+        shutil.rmtree(books_file.parent, ignore_errors=True)
     return _judge(mode, books, counters, got, errors, alive, seconds, traced_peak, rss0, rss_peak,
                   memory_limit_mb)
 

@@ -13,11 +13,12 @@ can be compared exactly with what the receiver counted and delivered.
 Modes: ``tracking`` (for ``IgtlClient``) and ``image`` (for ``IgtlImageSource``: valid IMAGEs
 of device ``XRay`` carry their sequence number in pixels (0, 0) and (0, 1)).
 
-    python tests/peers/igtl_fuzzer.py --mutated N [--seed S] [--mode tracking|image]
+    python tests/peers/igtl_fuzzer.py --mutated N --books FILE [--seed S] [--mode tracking|image]
 
 prints ``{"port": P}``, serves until N mutated messages are sent (valid ones between them;
-dropped connections are counted apart) and the last connection ends, then
-prints the books as one JSON line (a separate process, so the receiver's memory is its own).
+dropped connections are counted apart) and the last connection ends, writes the books to
+FILE as JSON and prints ``{"done": true}`` (a separate process, so the receiver's memory is
+its own, and the books stay out of it until it has been measured).
 """
 
 from __future__ import annotations
@@ -233,12 +234,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mode", default="tracking", choices=("tracking", "image"))
     ap.add_argument("--mean-run", type=float, default=30.0)
+    ap.add_argument("--books", type=Path, required=True, help="where the books go (JSON)")
     a = ap.parse_args(argv)
     peer = FuzzPeer(a.mutated, a.seed, a.mode, a.mean_run).start()
     print(json.dumps({"port": peer.port}), flush=True)
     peer.done.wait()
     peer.stop()
-    print(json.dumps(peer.books()), flush=True)
+    a.books.write_text(json.dumps(peer.books()))
+    print(json.dumps({"done": True}), flush=True)
     return 0
 
 
