@@ -8,6 +8,13 @@ reference; for the first CT also the inlet and teardrop views' times. Then a fre
 512×512×400 CT and reports its peak resident memory (``--no-memory`` skips it). The
 phantom's AP, inlet and teardrop DRRs are saved under ``bench/out/``. ``--json`` prints
 one ``bench/1`` document (``resources/schemas/bench.schema.json``).
+
+``--full``: the one table (``engine/bench_table.py``): the above plus the torch backend on the
+512×512×133 grid, the console's GUI-thread block (30 s unless ``--gui-seconds`` says), the
+first preview after opening a CT (bench/first_preview.py), the machine's details and the
+slow trials' latest results read from ``bench/out/*.json`` (kill-and-resume, soak, fuzzing:
+their own scripts write them). Prints the table (Markdown) and writes the document to
+``OUT_DIR/bench_full.json`` and the table to ``OUT_DIR/bench_full.md``.
 """
 
 from __future__ import annotations
@@ -36,6 +43,9 @@ def add_arguments(p) -> None:
     p.add_argument("--out-dir", default="bench/out", metavar="DIR", help="where the PNGs go")
     p.add_argument("--latency-seconds", type=non_negative, default=20.0, metavar="S",
                    help="tracking-to-preview latency run with a moving C-arm (0 skips; 120 for the soak)")
+    p.add_argument("--full", action="store_true",
+                   help="everything in one table (torch backend, GUI block, first preview, machine, the slow "
+                        "trials' latest results from bench/out/); writes OUT_DIR/bench_full.json and .md")
     p.add_argument("--gui-seconds", type=non_negative, default=0.0, metavar="S",
                    help="also measure the console's longest GUI-thread block during an S-second "
                         "simulated hunt (runs bench/gui_block.py under xvfb-run; 30 for the issue's figure)")
@@ -58,7 +68,7 @@ def _load_ct(args):
     return vol, plans, f"pelvis phantom ({voxel:g} mm)"
 
 
-def _measure_ct(name, vol, plans, args, settings, log, all_views=False) -> dict:
+def _measure_ct(name, vol, plans, args, settings, log, all_views=False, accuracy=True) -> dict:
     from engine.drr import benchmark as bm
     from engine.drr.projector import Projector
 
@@ -76,7 +86,7 @@ def _measure_ct(name, vol, plans, args, settings, log, all_views=False) -> dict:
                 r = {"mode": mode, "size": size, "step_mm": settings["step_mm"], **t,
                      "samples": n, "samples_per_s": n / (t["ms_median"] / 1e3),
                      "rel_rms_percent": None}
-                if not args.no_accuracy and (mode == "mono" or size == 256):
+                if accuracy and not args.no_accuracy and (mode == "mono" or size == 256):
                     img = proj.render(view, mode=mode).raw
                     ref = bm.reference_raw(vol, view, mode, proj)
                     r["rel_rms_percent"] = 100.0 * bm.rel_rms(img, ref)
@@ -134,7 +144,6 @@ def _save_images(vol, plans, settings, out_dir, log) -> list[str]:
 
 
 def run(args) -> int:
-    import os
     import platform
 
     if args.frames < 10:
@@ -160,11 +169,12 @@ def run(args) -> int:
 
     vol, plans, label = _load_ct(args)
     log(f"CT: {label}, shape {vol.shape}; {threads} threads, step {step:g} mm")
-    doc = {"schema": "bench/1", "backend": None, "threads": threads,
-           "numba_threads": min(threads, numba.config.NUMBA_NUM_THREADS),
-           "machine": {"cpu": platform.processor() or platform.machine(),
-                       "logical_cpus": os.cpu_count()},
-           "versions": {"numba": numba.__version__, "python": platform.python_version()},
+    from engine.bench_table import machine_info
+
+    machine = machine_info(opengl=args.full)
+    doc = {"schema": "bench/1", "full": bool(args.full), "backend": None, "threads": threads,
+           "numba_threads": min(threads, numba.config.NUMBA_NUM_THREADS), "machine": machine,
+           "versions": {"numba": numba.__version__, "python": platform.python_version(), "torch": machine["torch"]},
            "step_mm": step, "kvp": settings["kvp"], "frames": args.frames, "warmup": 2,
            "reference_step_mm": 0.25, "targets": TARGETS, "cts": [], "memory": None,
            "images": []}
@@ -175,6 +185,10 @@ def run(args) -> int:
         log("resampling to 512x512x133 (0.7x0.7x2.5 mm)...")
         grid = bm.resample_to_grid(vol)
         doc["cts"].append(_measure_ct("512x512x133 resampled", grid, None, args, settings, log))
+        if args.full:
+            log("torch backend on the same grid...")
+            doc["torch"] = _measure_ct("512x512x133 resampled", grid, None, args, {**settings, "backend": "torch"},
+                                       log, accuracy=False)
         del grid
     if not args.no_memory:
         log("memory probe: 512x512x400 CT in a fresh process...")
@@ -190,9 +204,13 @@ def run(args) -> int:
         log(f"  p50 {doc['preview_latency'].get('latency_ms_p50', float('nan')):.0f} ms, "
             f"p95 {doc['preview_latency'].get('latency_ms_p95', float('nan')):.0f} ms, "
             f"{doc['preview_latency'].get('fps_moving', 0):.1f} fps")
+    if args.full and args.gui_seconds == 0:
+        args.gui_seconds = 30.0
     if args.gui_seconds > 0:
         doc["gui"] = _gui_block(args, log)
     doc["verdict"] = _verdict(doc)
+    if args.full:
+        _full_table(doc, args, log)
     if args.json:
         json.dump(doc, sys.stdout, indent=1)
         sys.stdout.write("\n")
@@ -200,6 +218,26 @@ def run(args) -> int:
         for k, v in doc["verdict"].items():
             log(f"{k}: {v}")
     return 0
+
+
+def _full_table(doc, args, log) -> None:
+    """First preview, the slow trials' latest results, the table; printed and written."""
+    from pathlib import Path
+
+    from engine import bench_table
+    from engine.session_store import atomic_write, to_json
+
+    log("first preview after opening a 512x512x133 CT (bench/first_preview.py)...")
+    doc["first_preview"] = bench_table.first_preview()
+    out = Path(args.out_dir)
+    doc["trials"] = bench_table.latest_trials(out)
+    doc["table"] = bench_table.rows(doc)
+    text = bench_table.format_table(doc["table"], doc["machine"])
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "bench_full.json", to_json(doc))
+    atomic_write(out / "bench_full.md", (text + "\n").encode("utf-8"))
+    (sys.stderr if args.json else sys.stdout).write(text + "\n")
+    log(f"written: {out / 'bench_full.json'}, {out / 'bench_full.md'}")
 
 
 def _gui_block(args, log) -> dict:

@@ -1,0 +1,56 @@
+"""``bench --full``'s table: rows judged against their bars, the slow trials read from their files."""
+
+import json
+
+from engine import bench_table
+
+
+def _doc(mono256=12.0, poly512=70.0, p95=40.0, block=50.0):
+    res = [{"mode": m, "size": s, "ms_median": v, "rel_rms_percent": e}
+           for (m, s, v, e) in (("mono", 256, mono256, 0.05), ("poly", 256, 20.0, None),
+                                ("mono", 512, 80.0, 0.2), ("poly", 512, poly512, None))]
+    return {"cts": [{"name": "grid", "backend": "cpu", "results": res, "poly_over_mono": {"256": 1.6, "512": 0.875}}],
+            "preview_latency": {"fps_moving": 29.0, "latency_ms_p50": 20.0, "latency_ms_p95": p95},
+            "gui": {"max_block_ms": block, "preview_fps": 31.0},
+            "first_preview": {"shape": [512, 512, 133], "first_preview_after_ct_s": 0.9},
+            "memory": {"peak_rss_mb": 1500.0}, "trials": {}}
+
+
+def test_each_row_is_judged_against_its_bar():
+    rows = {r["measure"]: r for r in bench_table.rows(_doc())}
+    assert rows["DRR mono 256² (grid, cpu)"]["pass"] is True              # 12 <= 35
+    assert rows["DRR poly 512² (grid, cpu)"]["pass"] is False             # 70 > 60
+    assert rows["DRR poly 256² (grid, cpu)"]["pass"] is None              # no bar
+    assert rows["DRR poly ÷ mono, 512²"]["value"] == 0.88 and rows["DRR poly ÷ mono, 512²"]["pass"] is True
+    worst = rows["DRR error vs 0.25 mm reference (worst)"]
+    assert worst["value"] == 0.2 and worst["pass"] is False               # the worst of 0.05 and 0.2
+    assert rows["preview fps during motion (engine)"]["pass"] is False    # 29 < 30
+    assert rows["tracking → preview latency p95"]["pass"] is True
+    assert rows["GUI thread's longest block (console, software OpenGL)"]["pass"] is False   # 50 > 33
+    assert rows["first preview after the CT is read (512×512×133)"]["pass"] is True
+    assert rows["peak RSS, 512×512×400 CT rendered"]["pass"] is True
+
+
+def test_slow_trials_come_from_their_files_and_a_missing_one_says_how_to_make_it(tmp_path):
+    kill = {"utc": "2026-12-15T10:00:00Z", "modes": [
+        {"mode": "headless", "trials": 20, "failed": 0, "killed": 18, "shots_on_disk": 90, "decisions_logged": 120,
+         "details": [{"big": 1}]},
+        {"mode": "console", "trials": 20, "failed": 1, "killed": 19, "shots_on_disk": 80, "decisions_logged": 99}],
+        "sigterm": [{"kind": "console", "exit_s": 1.2}, {"kind": "record", "failed": "journal ends with None"}]}
+    (tmp_path / "autopilot_kill.json").write_text(json.dumps(kill))
+    (tmp_path / "soak.json").write_text("{not json")
+    trials = bench_table.latest_trials(tmp_path)
+    assert "details" not in trials["autopilot_kill"]["modes"][0]                  # the table needs no per-trial list
+    assert "bench/soak.py --json bench/out/soak.json" in trials["soak"]["missing"]  # unreadable = missing
+    assert "missing" in trials["igtl_fuzz"] and "missing" in trials["kill_resume"]
+    doc = _doc()
+    doc["trials"] = trials
+    rows = {r["measure"]: r for r in bench_table.rows(doc)}
+    assert rows["SIGKILL trials, headless autopilot: sessions read back complete"]["pass"] is True
+    con = rows["SIGKILL trials, console autopilot: sessions read back complete"]
+    assert con["value"] == "19/20" and con["pass"] is False
+    term = rows["SIGTERM closes the session (console, console autopilot, record)"]
+    assert term["value"] == "1/2" and term["pass"] is False
+    text = bench_table.format_table(bench_table.rows(doc), bench_table.machine_info(opengl=False))
+    assert "| DRR poly 512² (grid, cpu) | 70.0 ms | ≤ 60 | **no** |" in text
+    assert "soak (not run yet)" in text and "Machine: " in text
