@@ -7,7 +7,8 @@ decision must be on disk and counted. SIGTERM must close a session cleanly.
 Per mode, one uninterrupted run first measures how long the procedure takes (its session
 must read back complete); then each trial starts ``main.py autopilot [--headless] --out DIR``
 in a fresh folder, waits until its session exists (``session/session.json``), SIGKILLs it a
-random 0–T s later (T: that measured length, or ``--max-s``), runs ``main.py report DIR/session
+random 0–T s later (T: 0.95 of that measured length, or ``--max-s``; runs that finish
+before their kill are checked too but do not count as kills), runs ``main.py report DIR/session
 --json`` as a user would and checks:
 
 - shots: ``shots_counted == shots_on_disk ==`` the shot folders on disk, and every shot the
@@ -236,23 +237,25 @@ def _ensure_display(argv) -> int | None:
 def run_mode(mode: str, a, rng, tmp: Path, config) -> dict:
     console = mode == "console"
     t_run = full_run(tmp / f"{mode}-full", config, console)
-    max_s = a.max_s or t_run
+    max_s = a.max_s or 0.95 * t_run
     print(f"{mode}: an uninterrupted run takes {t_run:.0f} s; {a.trials} kills within 0-{max_s:.0f} s", flush=True)
     trials, failures = [], []
-    for i in range(a.trials):
+    i = 0
+    while sum(t["killed"] for t in trials) + len(failures) < a.trials and i < 2 * a.trials:   # runs that finish first
+        i += 1
         try:
             r = kill_trial(tmp / f"{mode}-{i}", rng, config, 0.0, max_s, console=console)
         except AssertionError as exc:
-            failures.append(f"trial {i + 1}: {exc}")
-            print(f"{mode} trial {i + 1}: FAILED {exc}", flush=True)
+            failures.append(f"trial {i}: {exc}")
+            print(f"{mode} trial {i}: FAILED {exc}", flush=True)
             continue
         trials.append(r)
-        print(f"{mode} trial {i + 1}: {'killed' if r['killed'] else 'finished'} after {r['delay_s']:.1f} s, "
+        print(f"{mode} trial {i}: {'killed' if r['killed'] else 'finished'} after {r['delay_s']:.1f} s, "
               f"{r['shots']} shots on disk, all counted; {r['decisions_logged']} decisions logged, "
               f"{r['decisions_reported']} reported" + (f" ({'; '.join(r['problems'])})" if r["problems"] else ""),
               flush=True)
     killed = [t for t in trials if t["killed"]]
-    return {"mode": mode, "full_run_s": round(t_run, 1), "max_delay_s": round(max_s, 1), "trials": a.trials,
+    return {"mode": mode, "full_run_s": round(t_run, 1), "max_delay_s": round(max_s, 1), "trials": i,
             "killed": len(killed), "finished": len(trials) - len(killed), "failed": len(failures),
             "shots_on_disk": sum(t["shots"] for t in trials),
             "decisions_logged": sum(t["decisions_logged"] for t in trials),
@@ -265,11 +268,11 @@ def run_mode(mode: str, a, rng, tmp: Path, config) -> dict:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     ap = argparse.ArgumentParser(description="SIGKILL trials of the autopilots, SIGTERM trials")
-    ap.add_argument("--trials", type=int, default=20, help="kills per mode")
+    ap.add_argument("--trials", type=int, default=20, help="kills per mode (runs that finish first do not count)")
     ap.add_argument("--modes", default="headless,console")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", type=Path, help="settings file (default: the demo's, 2 mm phantom, 384² shots)")
-    ap.add_argument("--max-s", type=float, help="latest kill after the session exists (default: a full run's length)")
+    ap.add_argument("--max-s", type=float, help="latest kill after the session exists (default: 0.95 of a full run)")
     ap.add_argument("--sigterm", type=int, default=3, help="SIGTERM trials of each kind (0: none)")
     ap.add_argument("--json", type=Path, help="write the results here (e.g. bench/out/autopilot_kill.json)")
     a = ap.parse_args(argv)

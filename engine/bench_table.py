@@ -171,11 +171,11 @@ def _trial_rows(trials: dict) -> list[dict]:
     out = []
     ak = trials.get("autopilot_kill") or {}
     for m in ak.get("modes", []):
-        ok = m["failed"] == 0 and m["trials"] >= 20
+        ok = m["failed"] == 0 and m["killed"] >= 20
         out.append(_row(f"SIGKILL trials, {m['mode']} autopilot: sessions read back complete",
-                        f"{m['trials'] - m['failed']}/{m['trials']}", "", "20/20, 0 lost", ok,
-                        f"{m['killed']} killed; {m['shots_on_disk']} shots, {m['decisions_logged']} decisions, "
-                        f"none lost ({ak.get('utc', '?')})"))
+                        f"{m['trials'] - m['failed']}/{m['trials']}", "", "≥ 20 kills, 0 lost", ok,
+                        f"{m['killed']} killed, {m['finished']} finished first; {m['shots_on_disk']} shots, "
+                        f"{m['decisions_logged']} logged decisions{', none lost' if ok else ''} ({ak.get('utc', '?')})"))
     terms = ak.get("sigterm") or []
     if terms:
         good = sum("failed" not in t for t in terms)

@@ -33,9 +33,10 @@ def test_each_row_is_judged_against_its_bar():
 
 def test_slow_trials_come_from_their_files_and_a_missing_one_says_how_to_make_it(tmp_path):
     kill = {"utc": "2026-12-15T10:00:00Z", "modes": [
-        {"mode": "headless", "trials": 20, "failed": 0, "killed": 18, "shots_on_disk": 90, "decisions_logged": 120,
-         "details": [{"big": 1}]},
-        {"mode": "console", "trials": 20, "failed": 1, "killed": 19, "shots_on_disk": 80, "decisions_logged": 99}],
+        {"mode": "headless", "trials": 21, "failed": 0, "killed": 20, "finished": 1, "shots_on_disk": 90,
+         "decisions_logged": 120, "details": [{"big": 1}]},
+        {"mode": "console", "trials": 20, "failed": 1, "killed": 19, "finished": 0, "shots_on_disk": 80,
+         "decisions_logged": 99}],
         "sigterm": [{"kind": "console", "exit_s": 1.2}, {"kind": "record", "failed": "journal ends with None"}]}
     (tmp_path / "autopilot_kill.json").write_text(json.dumps(kill))
     (tmp_path / "soak.json").write_text("{not json")
