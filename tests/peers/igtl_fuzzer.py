@@ -101,6 +101,22 @@ IMAGE_TERMINALS = [(mu.random_bytes, 5), (mu.random_header, 4), (mu.oversize, 5)
                    (mu.huge_partial, 2), (mu.stall, 0.3), (mu.dropped, 5)]
 
 
+def _hex_addr(addr) -> str:
+    ip, port = addr[:2]
+    return "".join(f"{int(b):02X}" for b in reversed(ip.split("."))) + f":{port:04X}"
+
+
+def receiver_unread(conn) -> int | None:
+    """Bytes the other end of a loopback connection has received but not read (None: not found)."""
+    mine, theirs = _hex_addr(conn.getsockname()), _hex_addr(conn.getpeername())
+    with open("/proc/net/tcp") as f:
+        for line in f:
+            parts = line.split()
+            if len(parts) > 4 and parts[1] == theirs and parts[2] == mine:
+                return int(parts[4].split(":")[1], 16)
+    return None
+
+
 class FuzzPeer:
     """Serves until ``mutated`` mutated messages went out (with valid ones between), then
     stops; ``books()`` when done.
@@ -202,21 +218,22 @@ class FuzzPeer:
                     continue
                 except OSError:
                     break
-        elif last.then == "reset":
+        elif last.then == "reset" and data:         # (a reset of a connection that sent nothing: a close)
             self._drain(conn)
-            # a reset that beats the receiver's connect() to its error check fails the connect
-            # itself (the data is then lost although it was "sent"): give it time to return
-            time.sleep(0.03)
             conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))   # RST, not FIN
 
     def _drain(self, conn, timeout_s: float = 10.0) -> None:
-        """Wait until the receiver's kernel acknowledged every byte (a reset discards what is
-        unsent, and the books say it was sent)."""
+        """Wait until the receiver has *read* every byte sent: a reset discards what its
+        kernel still holds, and one that beats its ``connect()`` to the error check fails the
+        connection (the books would say sent what it never saw). Our send queue empty, then
+        its receive queue (``/proc/net/tcp``: the receiver's socket is on this machine)."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end and not self._stop.is_set():
-            if struct.unpack("i", fcntl.ioctl(conn.fileno(), termios.TIOCOUTQ, b"\0\0\0\0"))[0] == 0:
+            if struct.unpack("i", fcntl.ioctl(conn.fileno(), termios.TIOCOUTQ, b"\0\0\0\0"))[0] == 0 \
+                    and receiver_unread(conn) == 0:
                 return
             time.sleep(0.001)
+
 
     def books(self) -> dict:
         """What was sent: per-kind items, expected receiver counters, valid (device -> seqs)."""
