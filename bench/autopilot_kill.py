@@ -43,6 +43,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 _EVENT = re.compile(r" INFO (shot_\w+|view_retaken): side=(\w+) view=(\w+) shot=(\d+)")
+_SIDE = re.compile(r" INFO side_selected: side=(\w+)")
 
 
 def shot_folders(session: Path) -> int:
@@ -60,13 +61,15 @@ def report_cli(session: Path, config=None) -> dict:
     return json.loads(r.stdout)
 
 
-def logged(session: Path) -> tuple[Counter, set[str]]:
+def logged(session: Path) -> tuple[Counter, set[str], set[str]]:
     """From the session log: ``(side, view, accepted|rejected)`` counts as the report counts
     them (a shared shot counts as accepted on the other side, a superseded one as rejected),
-    and the ids of the shots it says were captured."""
-    counts, captured = Counter(), set()
+    the ids of the shots it says were captured, and the sides it says were selected."""
+    counts, captured, sides = Counter(), set(), set()
     log = session / "session.log"
     for line in (log.read_text(encoding="utf-8", errors="replace").splitlines() if log.exists() else []):
+        if m := _SIDE.search(line):
+            sides.add(m.group(1))
         m = _EVENT.search(line)
         if not m:
             continue
@@ -77,7 +80,7 @@ def logged(session: Path) -> tuple[Counter, set[str]]:
             counts[(side, view, "accepted")] += 1
         elif kind in ("shot_rejected", "shot_superseded"):
             counts[(side, view, "rejected")] += 1
-    return counts, captured
+    return counts, captured, sides
 
 
 def reported(rep: dict) -> Counter:
@@ -98,7 +101,10 @@ def check_session(session: Path, config=None) -> dict:
     assert rep["shots_counted"] == on_disk, (rep["shots_counted"], on_disk, rep["problems"])
     bad = [p for p in rep["problems"] if "incomplete last line" not in p and "not in the journal" not in p]
     assert not bad, bad
-    seen, captured = logged(session)
+    seen, captured, sides = logged(session)
+    assert sides <= set(rep["sides"]), f"sides the log saw selected are not in the report: {sides - set(rep['sides'])}"
+    for key in [k for k in seen if k[0] not in rep["sides"]]:
+        del seen[key]           # a shot shared to a side not begun yet: the report lists no such side
     ids = {p.name for p in (session / "shots").iterdir()} if (session / "shots").is_dir() else set()
     assert captured <= ids, f"shots the log saw captured are not on disk: {sorted(captured - ids)}"
     have = reported(rep)

@@ -175,7 +175,8 @@ def _trial_rows(trials: dict) -> list[dict]:
         out.append(_row(f"SIGKILL trials, {m['mode']} autopilot: sessions read back complete",
                         f"{m['trials'] - m['failed']}/{m['trials']}", "", "≥ 20 kills, 0 lost", ok,
                         f"{m['killed']} killed, {m['finished']} finished first; {m['shots_on_disk']} shots, "
-                        f"{m['decisions_logged']} logged decisions{', none lost' if ok else ''} ({ak.get('utc', '?')})"))
+                        f"{m['decisions_logged']} logged decisions{', none lost' if ok else ''} "
+                        f"({ak.get('utc', '?')})"))
     terms = ak.get("sigterm") or []
     if terms:
         good = sum("failed" not in t for t in terms)
@@ -189,9 +190,11 @@ def _trial_rows(trials: dict) -> list[dict]:
     so = trials.get("soak") or {}
     if "rss_growth_percent" in so:
         v = so["verdict"]
-        out.append(_row(f"soak {so['minutes']:g} min: RSS growth after warm-up", so["rss_growth_percent"], "%", "< 5",
-                        v["rss_growth_below_5_percent"], f"{so['rss_mb_after_warmup']:.0f} → {so['rss_mb_end']:.0f} MB"
-                        f", {so['shots']} shots ({so.get('utc', '')})"))
+        out.append(_row(f"soak {so['minutes']:g} min: RSS growth after warm-up", so["rss_growth_percent"], "%",
+                        "< 5", v["rss_growth_below_5_percent"],
+                        f"{so['rss_mb_after_warmup']:.0f} → {so['rss_mb_end']:.0f} MB with {so['shots']} shots; "
+                        f"{so['rss_per_shot_mb']:.1f} MB a shot kept, {so['rss_growth_percent_without_shots']:.1f} % "
+                        f"without ({so.get('utc', '')})"))
         out.append(_row("soak: latency p95 first → last quarter",
                         f"{so['latency_ms_p95_first_quarter']:.0f} → {so['latency_ms_p95_last_quarter']:.0f}", "ms",
                         "stable", v["latency_p95_stable"]))

@@ -12,7 +12,7 @@ Bounded: a body may not exceed the caller's limit for its type (:func:`body_limi
 checked before a byte of it is read, and nothing is allocated for what a header merely
 claims: a body grows with what arrives, read in chunks of at most ``CHUNK`` bytes, so a
 reader holds at most what actually arrived plus one chunk. A message the caller does not
-want (``keep``: its type or device) is read into a fixed scratch buffer and dropped, never held, CRC unchecked.
+want (``keep``: its type or device) is read through a fixed buffer and dropped, unchecked.
 
 Limits by type: the bulk types a PLUS server may send on the same connection as its
 transforms (IMAGE, VIDEO, NDARRAY, POLYDATA, ... :data:`BULK_TYPES`) up to
