@@ -243,6 +243,10 @@ def test_bad_input_is_rejected_and_counted_and_the_client_keeps_running():
     assert (b.received, b.invalid) == (1, 1)        # v2 with metadata; TransformStatus INVALID -> not visible
     assert st.rejected == 4                         # garbage, truncated (closed), truncated (stalled), oversize
     assert st.extra["connects"] >= 5 and st.extra["ignored"] == 1
+    # the same, by kind (counted by hand from the script above)
+    assert {k: v for k, v in st.extra.items() if k.startswith("rejected_")} == {
+        "rejected_bad_crc": 1, "rejected_nan": 1, "rejected_non_rigid": 1, "rejected_malformed": 1,
+        "rejected_bad_header": 1, "rejected_truncated": 2, "rejected_oversize": 1}
     no_ts = [s for s in got if s.marker == "A" and s.valid and s.latency_s is None]
     assert len(no_ts) == 1                          # timestamp 0: arrival time instead, no latency
     assert [s for s in got if s.marker == "B" and not s.valid][0].reason == "tracker reports INVALID"
