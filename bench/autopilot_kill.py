@@ -15,7 +15,9 @@ before their kill are checked too but do not count as kills), runs ``main.py rep
   session log says was captured is among them;
 - decisions: every accept / reject / supersede / share the session log recorded (the log is
   written after the journal, by other code) is in the report's per-view counts; the report
-  may hold more only by the one decision journaled in the instant before the kill.
+  may hold more only by the one decision journaled in the instant before the kill;
+- resume: the killed session reopened as the console's *Open / resume session* does, closed,
+  and read again holds the same shots and decisions and is closed cleanly.
 
 Then ``--sigterm`` SIGTERM trials each of the console autopilot, the console itself
 (``main.py``, the demo) and ``record``: the process must exit within 60 s and its journal's
@@ -117,6 +119,25 @@ def check_session(session: Path, config=None) -> dict:
             rep["session"].get("closed_cleanly")}
 
 
+_RESUME = ("import sys; from engine.config import load_config; from engine.session import Session; "
+           "Session.open(sys.argv[1], load_config(sys.argv[2])).close()")
+
+
+def resume_and_check(session: Path, config, before: dict) -> dict:
+    """Resume the killed session as the console's *Open / resume session* does (a fresh
+    process: replay, repair, journal ``resumed``), close it, and read it again: the same shots
+    and decisions, now closed cleanly."""
+    r = subprocess.run([sys.executable, "-c", _RESUME, str(session), str(config or ROOT / "config" / "default.yaml")],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0, ("resume failed", r.stderr[-2000:])
+    after = report_cli(session, config)
+    assert after["shots_counted"] == after["shots_on_disk"] == shot_folders(session) == before["shots"], \
+        ("after resume", after["shots_counted"], after["shots_on_disk"], before["shots"])
+    assert sum(reported(after).values()) == before["decisions_reported"], "decisions changed on resume"
+    assert after["session"].get("closed_cleanly"), "the resumed session did not close cleanly"
+    return {"resumed": True}
+
+
 def autopilot_cmd(out: Path, config, sides: str, seed: int, console: bool) -> list[str]:
     cmd = [sys.executable, str(ROOT / "main.py")] + (["--config", str(config)] if config else [])
     return cmd + ["autopilot"] + ([] if console else ["--headless"]) + ["--out", str(out), "--sides", sides,
@@ -132,9 +153,10 @@ def wait_for(path: Path, proc, timeout_s: float = 180.0) -> None:
 
 
 def kill_trial(out: Path, rng: random.Random, config=None, min_s: float = 0.0, max_s: float = 25.0,
-               sides: str = "left,right", console: bool = False) -> dict:
+               sides: str = "left,right", console: bool = False, resume: bool = True) -> dict:
     """Run an autopilot into ``out`` (a fresh folder), SIGKILL it ``min_s``-``max_s`` s after
-    its session exists, check the session. Returns the figures; AssertionError on a loss."""
+    its session exists, check the session, resume it and check again. Returns the figures;
+    AssertionError on a loss."""
     cmd = autopilot_cmd(out, config, sides, rng.randrange(1000), console)
     delay = rng.uniform(min_s, max_s)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
@@ -151,7 +173,10 @@ def kill_trial(out: Path, rng: random.Random, config=None, min_s: float = 0.0, m
         proc.stderr.close()
     if finished:
         assert proc.returncode == 0, (proc.returncode, err[-2000:])
-    return {"delay_s": round(delay, 2), "killed": not finished, **check_session(out / "session", config)}
+    r = check_session(out / "session", config)
+    if not finished and resume:
+        r.update(resume_and_check(out / "session", config, r))
+    return {"delay_s": round(delay, 2), "killed": not finished, **r}
 
 
 def full_run(out: Path, config, console: bool) -> float:
@@ -263,6 +288,7 @@ def run_mode(mode: str, a, rng, tmp: Path, config) -> dict:
     killed = [t for t in trials if t["killed"]]
     return {"mode": mode, "full_run_s": round(t_run, 1), "max_delay_s": round(max_s, 1), "trials": i,
             "killed": len(killed), "finished": len(trials) - len(killed), "failed": len(failures),
+            "resumed": sum(bool(t.get("resumed")) for t in trials),
             "shots_on_disk": sum(t["shots"] for t in trials),
             "decisions_logged": sum(t["decisions_logged"] for t in trials),
             "decisions_reported": sum(t["decisions_reported"] for t in trials),

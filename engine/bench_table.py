@@ -174,7 +174,8 @@ def _trial_rows(trials: dict) -> list[dict]:
         ok = m["failed"] == 0 and m["killed"] >= 20
         out.append(_row(f"SIGKILL trials, {m['mode']} autopilot: sessions read back complete",
                         f"{m['trials'] - m['failed']}/{m['trials']}", "", "≥ 20 kills, 0 lost", ok,
-                        f"{m['killed']} killed, {m['finished']} finished first; {m['shots_on_disk']} shots, "
+                        f"{m['killed']} killed ({m.get('resumed', 0)} resumed), {m['finished']} finished first; "
+                        f"{m['shots_on_disk']} shots, "
                         f"{m['decisions_logged']} logged decisions{', none lost' if ok else ''} "
                         f"({ak.get('utc', '?')})"))
     terms = ak.get("sigterm") or []
