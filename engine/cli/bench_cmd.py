@@ -10,7 +10,7 @@ phantom's AP, inlet and teardrop DRRs are saved under ``bench/out/``. ``--json``
 one ``bench/1`` document (``resources/schemas/bench.schema.json``).
 
 ``--full``: the one table (``engine/bench_table.py``): the above plus the torch backend on the
-512×512×133 grid, the console's GUI-thread block (30 s unless ``--gui-seconds`` says), the
+512×512×133 grid (3 timed frames: on a CPU it takes seconds a frame), the console's GUI-thread block (30 s unless ``--gui-seconds`` says), the
 first preview after opening a CT (bench/first_preview.py), the machine's details and the
 slow trials' latest results read from ``bench/out/*.json`` (kill-and-resume, soak, fuzzing:
 their own scripts write them). Prints the table (Markdown) and writes the document to
@@ -68,7 +68,9 @@ def _load_ct(args):
     return vol, plans, f"pelvis phantom ({voxel:g} mm)"
 
 
-def _measure_ct(name, vol, plans, args, settings, log, all_views=False, accuracy=True) -> dict:
+def _measure_ct(name, vol, plans, args, settings, log, all_views=False, accuracy=True, frames=None,
+                warmup=2) -> dict:
+    """One CT's timings (``frames`` timed renders per mode and size, default ``--frames``)."""
     from engine.drr import benchmark as bm
     from engine.drr.projector import Projector
 
@@ -79,7 +81,7 @@ def _measure_ct(name, vol, plans, args, settings, log, all_views=False, accuracy
         entry["backend"] = proj.backend
         for size in (256, 512):
             view = bm.standard_views(vol, plans, size)["ap"]
-            times = bm.time_renders(proj, view, ("mono", "poly"), args.frames)
+            times = bm.time_renders(proj, view, ("mono", "poly"), frames or args.frames, warmup)
             for mode in ("mono", "poly"):
                 t = times[mode]
                 n = proj.count_samples(view, mode=mode)
@@ -186,9 +188,9 @@ def run(args) -> int:
         grid = bm.resample_to_grid(vol)
         doc["cts"].append(_measure_ct("512x512x133 resampled", grid, None, args, settings, log))
         if args.full:
-            log("torch backend on the same grid...")
+            log("torch backend on the same grid (3 frames after 1 warm-up: informative on a CPU)...")
             doc["torch"] = _measure_ct("512x512x133 resampled", grid, None, args, {**settings, "backend": "torch"},
-                                       log, accuracy=False)
+                                       log, accuracy=False, frames=3, warmup=1)
         del grid
     if not args.no_memory:
         log("memory probe: 512x512x400 CT in a fresh process...")
