@@ -46,6 +46,9 @@ def add_arguments(p) -> None:
     p.add_argument("--full", action="store_true",
                    help="everything in one table (torch backend, GUI block, first preview, machine, the slow "
                         "trials' latest results from bench/out/); writes OUT_DIR/bench_full.json and .md")
+    p.add_argument("--table-only", action="store_true",
+                   help="measure nothing: re-read the slow trials' results into the last --full document "
+                        "(OUT_DIR/bench_full.json) and print its table again")
     p.add_argument("--gui-seconds", type=non_negative, default=0.0, metavar="S",
                    help="also measure the console's longest GUI-thread block during an S-second "
                         "simulated hunt (runs bench/gui_block.py under xvfb-run; 30 for the issue's figure)")
@@ -148,6 +151,9 @@ def _save_images(vol, plans, settings, out_dir, log) -> list[str]:
 def run(args) -> int:
     import platform
 
+    if args.table_only:
+        return _table_only(args)
+
     if args.frames < 10:
         raise UsageError(f"--frames must be at least 10, got {args.frames}")
     cfg = getattr(args, "cfg", None)
@@ -222,15 +228,33 @@ def run(args) -> int:
     return 0
 
 
-def _full_table(doc, args, log) -> None:
-    """First preview, the slow trials' latest results, the table; printed and written."""
+def _table_only(args) -> int:
+    """``--table-only``: the last --full document with the slow trials read again."""
+    from pathlib import Path
+
+    path = Path(args.out_dir) / "bench_full.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--table-only needs a bench --full result in {path} ({exc})") from None
+    _full_table(doc, args, lambda msg: (sys.stderr if args.json else sys.stdout).write(msg + "\n"), measure=False)
+    if args.json:
+        json.dump(doc, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    return 0
+
+
+def _full_table(doc, args, log, measure: bool = True) -> None:
+    """First preview (unless not ``measure``), the slow trials' latest results, the table;
+    printed and written."""
     from pathlib import Path
 
     from engine import bench_table
     from engine.session_store import atomic_write, to_json
 
-    log("first preview after opening a 512x512x133 CT (bench/first_preview.py)...")
-    doc["first_preview"] = bench_table.first_preview()
+    if measure:
+        log("first preview after opening a 512x512x133 CT (bench/first_preview.py)...")
+        doc["first_preview"] = bench_table.first_preview()
     out = Path(args.out_dir)
     doc["trials"] = bench_table.latest_trials(out)
     doc["table"] = bench_table.rows(doc)
