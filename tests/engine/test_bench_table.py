@@ -55,3 +55,27 @@ def test_slow_trials_come_from_their_files_and_a_missing_one_says_how_to_make_it
     text = bench_table.format_table(bench_table.rows(doc), bench_table.machine_info(opengl=False))
     assert "| DRR poly 512² (grid, cpu) | 70.0 ms | ≤ 60 | **no** |" in text
     assert "soak (not run yet)" in text and "Machine: " in text
+
+
+def test_table_only_rereads_the_trials_into_the_last_full_document(tmp_path, capsys):
+    import argparse
+
+    import pytest
+
+    from engine.cli import UsageError
+    from engine.cli import bench_cmd
+
+    p = argparse.ArgumentParser()
+    bench_cmd.add_arguments(p)
+    with pytest.raises(UsageError, match="bench_full.json"):
+        bench_cmd.run(p.parse_args(["--table-only", "--out-dir", str(tmp_path)]))
+    doc = _doc()
+    doc["machine"] = bench_table.machine_info(opengl=False)
+    (tmp_path / "bench_full.json").write_text(json.dumps(doc))
+    (tmp_path / "kill_resume.json").write_text(json.dumps({"trials": 20, "failed": 0, "utc": "now"}))
+    assert bench_cmd.run(p.parse_args(["--table-only", "--out-dir", str(tmp_path)])) == 0
+    printed = capsys.readouterr().out
+    assert "| SIGKILL + resume trials, session writer (now) | 20/20 | 20/20 | yes |" in printed
+    again = json.loads((tmp_path / "bench_full.json").read_text())
+    assert again["trials"]["kill_resume"]["trials"] == 20 and again["table"]
+    assert (tmp_path / "bench_full.md").read_text().startswith("| measure | value | bar | met |")
