@@ -8,6 +8,13 @@ reference; for the first CT also the inlet and teardrop views' times. Then a fre
 512×512×400 CT and reports its peak resident memory (``--no-memory`` skips it). The
 phantom's AP, inlet and teardrop DRRs are saved under ``bench/out/``. ``--json`` prints
 one ``bench/1`` document (``resources/schemas/bench.schema.json``).
+
+``--full``: the one table (``engine/bench_table.py``): the above plus the torch backend on the
+512×512×133 grid (3 timed frames: on a CPU it takes seconds a frame), the console's GUI-thread block (30 s unless ``--gui-seconds`` says), the
+first preview after opening a CT (bench/first_preview.py), the machine's details and the
+slow trials' latest results read from ``bench/out/*.json`` (kill-and-resume, soak, fuzzing:
+their own scripts write them). Prints the table (Markdown) and writes the document to
+``OUT_DIR/bench_full.json`` and the table to ``OUT_DIR/bench_full.md``.
 """
 
 from __future__ import annotations
@@ -36,6 +43,12 @@ def add_arguments(p) -> None:
     p.add_argument("--out-dir", default="bench/out", metavar="DIR", help="where the PNGs go")
     p.add_argument("--latency-seconds", type=non_negative, default=20.0, metavar="S",
                    help="tracking-to-preview latency run with a moving C-arm (0 skips; 120 for the soak)")
+    p.add_argument("--full", action="store_true",
+                   help="everything in one table (torch backend, GUI block, first preview, machine, the slow "
+                        "trials' latest results from bench/out/); writes OUT_DIR/bench_full.json and .md")
+    p.add_argument("--table-only", action="store_true",
+                   help="measure nothing: re-read the slow trials' results into the last --full document "
+                        "(OUT_DIR/bench_full.json) and print its table again")
     p.add_argument("--gui-seconds", type=non_negative, default=0.0, metavar="S",
                    help="also measure the console's longest GUI-thread block during an S-second "
                         "simulated hunt (runs bench/gui_block.py under xvfb-run; 30 for the issue's figure)")
@@ -58,7 +71,9 @@ def _load_ct(args):
     return vol, plans, f"pelvis phantom ({voxel:g} mm)"
 
 
-def _measure_ct(name, vol, plans, args, settings, log, all_views=False) -> dict:
+def _measure_ct(name, vol, plans, args, settings, log, all_views=False, accuracy=True, frames=None,
+                warmup=2) -> dict:
+    """One CT's timings (``frames`` timed renders per mode and size, default ``--frames``)."""
     from engine.drr import benchmark as bm
     from engine.drr.projector import Projector
 
@@ -69,14 +84,14 @@ def _measure_ct(name, vol, plans, args, settings, log, all_views=False) -> dict:
         entry["backend"] = proj.backend
         for size in (256, 512):
             view = bm.standard_views(vol, plans, size)["ap"]
-            times = bm.time_renders(proj, view, ("mono", "poly"), args.frames)
+            times = bm.time_renders(proj, view, ("mono", "poly"), frames or args.frames, warmup)
             for mode in ("mono", "poly"):
                 t = times[mode]
                 n = proj.count_samples(view, mode=mode)
                 r = {"mode": mode, "size": size, "step_mm": settings["step_mm"], **t,
                      "samples": n, "samples_per_s": n / (t["ms_median"] / 1e3),
                      "rel_rms_percent": None}
-                if not args.no_accuracy and (mode == "mono" or size == 256):
+                if accuracy and not args.no_accuracy and (mode == "mono" or size == 256):
                     img = proj.render(view, mode=mode).raw
                     ref = bm.reference_raw(vol, view, mode, proj)
                     r["rel_rms_percent"] = 100.0 * bm.rel_rms(img, ref)
@@ -134,8 +149,10 @@ def _save_images(vol, plans, settings, out_dir, log) -> list[str]:
 
 
 def run(args) -> int:
-    import os
     import platform
+
+    if args.table_only:
+        return _table_only(args)
 
     if args.frames < 10:
         raise UsageError(f"--frames must be at least 10, got {args.frames}")
@@ -160,11 +177,12 @@ def run(args) -> int:
 
     vol, plans, label = _load_ct(args)
     log(f"CT: {label}, shape {vol.shape}; {threads} threads, step {step:g} mm")
-    doc = {"schema": "bench/1", "backend": None, "threads": threads,
-           "numba_threads": min(threads, numba.config.NUMBA_NUM_THREADS),
-           "machine": {"cpu": platform.processor() or platform.machine(),
-                       "logical_cpus": os.cpu_count()},
-           "versions": {"numba": numba.__version__, "python": platform.python_version()},
+    from engine.bench_table import machine_info
+
+    machine = machine_info(opengl=args.full)
+    doc = {"schema": "bench/1", "full": bool(args.full), "backend": None, "threads": threads,
+           "numba_threads": min(threads, numba.config.NUMBA_NUM_THREADS), "machine": machine,
+           "versions": {"numba": numba.__version__, "python": platform.python_version(), "torch": machine["torch"]},
            "step_mm": step, "kvp": settings["kvp"], "frames": args.frames, "warmup": 2,
            "reference_step_mm": 0.25, "targets": TARGETS, "cts": [], "memory": None,
            "images": []}
@@ -175,6 +193,10 @@ def run(args) -> int:
         log("resampling to 512x512x133 (0.7x0.7x2.5 mm)...")
         grid = bm.resample_to_grid(vol)
         doc["cts"].append(_measure_ct("512x512x133 resampled", grid, None, args, settings, log))
+        if args.full:
+            log("torch backend on the same grid (3 frames after 1 warm-up: informative on a CPU)...")
+            doc["torch"] = _measure_ct("512x512x133 resampled", grid, None, args, {**settings, "backend": "torch"},
+                                       log, accuracy=False, frames=3, warmup=1)
         del grid
     if not args.no_memory:
         log("memory probe: 512x512x400 CT in a fresh process...")
@@ -190,9 +212,13 @@ def run(args) -> int:
         log(f"  p50 {doc['preview_latency'].get('latency_ms_p50', float('nan')):.0f} ms, "
             f"p95 {doc['preview_latency'].get('latency_ms_p95', float('nan')):.0f} ms, "
             f"{doc['preview_latency'].get('fps_moving', 0):.1f} fps")
+    if args.full and args.gui_seconds == 0:
+        args.gui_seconds = 30.0
     if args.gui_seconds > 0:
         doc["gui"] = _gui_block(args, log)
     doc["verdict"] = _verdict(doc)
+    if args.full:
+        _full_table(doc, args, log)
     if args.json:
         json.dump(doc, sys.stdout, indent=1)
         sys.stdout.write("\n")
@@ -200,6 +226,44 @@ def run(args) -> int:
         for k, v in doc["verdict"].items():
             log(f"{k}: {v}")
     return 0
+
+
+def _table_only(args) -> int:
+    """``--table-only``: the last --full document with the slow trials read again."""
+    from pathlib import Path
+
+    path = Path(args.out_dir) / "bench_full.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--table-only needs a bench --full result in {path} ({exc})") from None
+    _full_table(doc, args, lambda msg: (sys.stderr if args.json else sys.stdout).write(msg + "\n"), measure=False)
+    if args.json:
+        json.dump(doc, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    return 0
+
+
+def _full_table(doc, args, log, measure: bool = True) -> None:
+    """First preview (unless not ``measure``), the slow trials' latest results, the table;
+    printed and written."""
+    from pathlib import Path
+
+    from engine import bench_table
+    from engine.session_store import atomic_write, to_json
+
+    if measure:
+        log("first preview after opening a 512x512x133 CT (bench/first_preview.py)...")
+        doc["first_preview"] = bench_table.first_preview()
+    out = Path(args.out_dir)
+    doc["trials"] = bench_table.latest_trials(out)
+    doc["table"] = bench_table.rows(doc)
+    text = bench_table.format_table(doc["table"], doc["machine"])
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "bench_full.json", to_json(doc))
+    atomic_write(out / "bench_full.md", (text + "\n").encode("utf-8"))
+    (sys.stderr if args.json else sys.stdout).write(text + "\n")
+    log(f"written: {out / 'bench_full.json'}, {out / 'bench_full.md'}")
 
 
 def _gui_block(args, log) -> dict:
