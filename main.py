@@ -91,6 +91,11 @@ def _check_display() -> None:
 
 
 def main(argv=None) -> int:
+    import faulthandler
+    import signal
+
+    if hasattr(signal, "SIGUSR1") and sys.stderr is not None:   # `kill -USR1 PID`: every thread's stack
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     parser, modules = build_parser()
     args = parser.parse_args(argv)
     from engine.calibration import CalibrationError

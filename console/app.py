@@ -20,6 +20,9 @@ def make_app():
     app.setApplicationName("X-GuideAR console")
     app.setStyleSheet((RESOURCES / "style.qss").read_text(encoding="utf-8"))
     pg.setConfigOptions(imageAxisOrder="row-major", antialias=True)
+    from console import gui_gc
+
+    gui_gc.install(app)               # cycles are collected on this thread only (Qt objects in them)
     return app
 
 
@@ -84,8 +87,17 @@ class ConsoleApp:
         self.loader.progress.connect(self.win.on_progress)
         self.loader.ct_ready.connect(self._on_loaded)
         self.loader.surface_ready.connect(self.win.on_surface)
+        self.loader.surface_ready.connect(self._frozen)
         self.loader.failed.connect(self.win.on_ct_failed)
         self.loader.start()
+
+    def _frozen(self, *_):
+        """Everything of the start-up is alive now: it leaves the collector's generations."""
+        from console import gui_gc
+
+        if not getattr(self, "_gc_frozen", False):
+            self._gc_frozen = True
+            gui_gc.freeze()
 
     def _on_loaded(self, ct):
         """The CT is read: start the stack now (the preview comes); the 3D surface follows."""

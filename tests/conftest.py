@@ -56,6 +56,20 @@ def no_leaked_threads():
     assert not extra, f"test leaked threads: {[t.name for t in extra]}"
 
 
+@pytest.fixture(autouse=True)
+def cycles_collected_on_the_main_thread():
+    """Once a console test made the QApplication, automatic collection is off for the rest
+    of the process (console/gui_gc.py: a Qt object freed on an engine thread deadlocks);
+    between tests the main thread runs the collections that are due."""
+    import gc
+
+    yield
+    if not gc.isenabled():
+        from console.gui_gc import collect_due
+
+        collect_due()
+
+
 
 def _schema_errors(value, schema, root=None, path="$"):
     """The JSON schema our schemas use: type, const, enum, required, properties,

@@ -31,7 +31,13 @@ def test_sigterm_closes_the_consoles_session(tmp_path, demo_config):
         (journal,) = sessions.glob("*/journal.jsonl")
         time.sleep(1.0)                                  # the stack runs: previews, tracking
         proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=30)
+        try:
+            rc = proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)             # main.py: every thread's stack on stderr
+            time.sleep(2.0)
+            proc.kill()
+            pytest.fail("SIGTERM did not end the console in 30 s:\n" + proc.communicate(timeout=10)[1][-20000:])
     finally:
         if proc.poll() is None:
             proc.kill()
