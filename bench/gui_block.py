@@ -61,12 +61,14 @@ def main() -> int:
     c, stack = capp.controller, capp.stack
     stack.procedure.do("select_side", "left")
     base = stack.sim_or.aim_carm(view_direction("ap"), view_target("ap"))
-    # warm up: the first renders build the DRR layouts; not part of the measurement
+    # warm up: the first renders build the DRR layouts, the bone surface arrives and the
+    # start-up's objects are frozen out of the collector (console/gui_gc.py); not measured
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 3.0:
+    while time.monotonic() - t0 < 3.0 or (not getattr(capp, "_gc_frozen", False) and time.monotonic() - t0 < 60):
         app.processEvents()
         time.sleep(0.005)
     c.block_meter.reset()
+    app._xg_gc.longest_ms = 0.0
     frames0 = c.frames
     t0 = time.monotonic()
     next_move = t0
@@ -84,7 +86,8 @@ def main() -> int:
         time.sleep(0.002)
     out = {"seconds": args.seconds, "max_block_ms": c.block_meter.max_block_s * 1e3,
            "preview_frames": c.frames - frames0, "preview_fps": (c.frames - frames0) / args.seconds,
-           "bridge_coalesced": c.bridge.dropped_stale}
+           "bridge_coalesced": c.bridge.dropped_stale,
+           "gc_longest_ms": app._xg_gc.longest_ms, "gc_passes": app._xg_gc.passes}
     close_console(app, capp)
     print(json.dumps(out))
     return 0
