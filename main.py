@@ -94,8 +94,11 @@ def main(argv=None) -> int:
     import faulthandler
     import signal
 
-    if hasattr(signal, "SIGUSR1") and sys.stderr is not None:   # `kill -USR1 PID`: every thread's stack
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+    if hasattr(signal, "SIGUSR1"):             # `kill -USR1 PID`: every thread's stack on stderr
+        try:
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
+        except (AttributeError, ValueError, OSError):   # stderr without a file (captured, closed)
+            pass
     parser, modules = build_parser()
     args = parser.parse_args(argv)
     from engine.calibration import CalibrationError
