@@ -69,6 +69,7 @@ def main() -> int:
         time.sleep(0.005)
     c.block_meter.reset()
     app._xg_gc.longest_ms = 0.0
+    cpu0 = time.thread_time()          # the GUI thread's own CPU time (less load-dependent)
     frames0 = c.frames
     t0 = time.monotonic()
     next_move = t0
@@ -87,7 +88,9 @@ def main() -> int:
     out = {"seconds": args.seconds, "max_block_ms": c.block_meter.max_block_s * 1e3,
            "preview_frames": c.frames - frames0, "preview_fps": (c.frames - frames0) / args.seconds,
            "bridge_coalesced": c.bridge.dropped_stale,
-           "gc_longest_ms": app._xg_gc.longest_ms, "gc_passes": app._xg_gc.passes}
+           "gc_longest_ms": app._xg_gc.longest_ms, "gc_passes": app._xg_gc.passes,
+           "gui_cpu_share": (time.thread_time() - cpu0) / args.seconds,
+           "gui_cpu_ms_per_frame": (time.thread_time() - cpu0) * 1e3 / max(1, c.frames - frames0)}
     close_console(app, capp)
     print(json.dumps(out))
     return 0

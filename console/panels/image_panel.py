@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QEvent, QRectF, Qt, Signal
+from PySide6.QtCore import QEvent, QRectF, Qt, QTimer, Signal
 from PySide6.QtWidgets import QFrame, QLabel, QSizePolicy, QVBoxLayout
 
 from console.panels.banner import Banner
@@ -25,6 +25,7 @@ VERDICT_RGB = {"green": (0, 158, 115), "amber": (230, 159, 0), "red": (213, 94, 
 TIP_COLOR = (255, 220, 0)
 SCREW_COLORS = {60: (80, 255, 120), 90: (255, 90, 90)}
 LABEL_COLOR = (255, 200, 60)
+HIST_HZ = 2.0               # the window/level strip's histogram: updates a second at most
 
 
 STATE_BORDERS = {"live": "3px solid #009E73", "pending": "3px dashed #E69F00",
@@ -67,6 +68,14 @@ class ImagePanel(QFrame):
         self.hist.setMaximumWidth(26)
         self.glw.addItem(self.hist)
         self.hist.sigLevelChangeFinished.connect(self._levels_set)
+        # the strip's histogram follows the image at most HIST_HZ times a second: a live preview
+        # changes 30 times a second and every histogram costs the GUI thread a sort of the image
+        self.image_item.sigImageChanged.disconnect(self.hist.imageChanged)
+        self._hist_timer = QTimer(self)
+        self._hist_timer.setSingleShot(True)
+        self._hist_timer.setInterval(int(1000 / HIST_HZ))
+        self._hist_timer.timeout.connect(self._hist_tick)
+        self._hist_dirty = False
         self._user_levels = None
         self._state, self._compact, self._scale = "empty", False, 1.0
         self.glw.viewport().installEventFilter(self)
@@ -187,14 +196,29 @@ class ImagePanel(QFrame):
         level the operator set on the histogram stays."""
         h, w = img.shape[:2]
         self.image_item.setImage(img, levels=self._user_levels or levels, autoLevels=False)
+        self._hist_due()
         self.image_item.setRect(QRectF(-0.5, -0.5, w, h))
         if self._shape != (h, w):
             self._shape = (h, w)
             self.vb.setRange(QRectF(-0.5, -0.5, w, h), padding=0.02)
             self._place_labels()
 
+    def _hist_due(self) -> None:
+        """The histogram now if none was drawn in the last 1/HIST_HZ s, else when that ends."""
+        if self._hist_timer.isActive():
+            self._hist_dirty = True
+            return
+        self._hist_dirty = False
+        self.hist.imageChanged(autoLevel=False)
+        self._hist_timer.start()
+
+    def _hist_tick(self) -> None:
+        if self._hist_dirty:
+            self._hist_due()
+
     def clear_image(self):
         self.image_item.clear()
+        self._hist_due()
         self.set_orientation(None)
         self.set_state("empty")
 

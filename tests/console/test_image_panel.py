@@ -83,3 +83,30 @@ def test_orientation_labels_and_banner(panel):
     assert panel.banner.isVisible() and "stale" in panel.banner.text()
     panel.set_banner(None)
     assert not panel.banner.isVisible()
+
+
+def test_the_histogram_follows_a_live_image_at_most_hist_hz_and_ends_on_the_last(panel, qtbot):
+    """A live preview changes 30 times a second: the window/level strip's histogram is
+    recomputed at most HIST_HZ times a second, and always ends on the image shown last."""
+    from console.panels import image_panel as ip
+
+    calls = []
+    real = panel.hist.imageChanged
+    panel.hist.imageChanged = lambda **kw: (calls.append(1), real(**kw))
+    dark = np.full((64, 64), 20, np.uint8)
+    bright = np.full((64, 64), 230, np.uint8)
+    panel.set_image(dark)
+    assert len(calls) == 1                              # the first image: at once
+
+    def peak():
+        x, y = panel.hist.plot.getData()
+        return float(x[int(np.argmax(y))])
+
+    assert abs(peak() - 20) < 10
+    for _ in range(20):                                  # 20 live frames inside one interval
+        panel.set_image(bright)
+    assert len(calls) == 1 and abs(peak() - 20) < 10     # not recomputed 20 times
+    qtbot.waitUntil(lambda: len(calls) == 2, timeout=int(3000 / ip.HIST_HZ))
+    assert abs(peak() - 230) < 10                        # the last image's histogram
+    qtbot.wait(int(2000 / ip.HIST_HZ))
+    assert len(calls) == 2                               # nothing new: no more work
