@@ -76,6 +76,7 @@ class ImagePanel(QFrame):
         self._hist_timer.setInterval(int(1000 / HIST_HZ))
         self._hist_timer.timeout.connect(self._hist_tick)
         self._hist_dirty = False
+        self._setting = False
         self._user_levels = None
         self._state, self._compact, self._scale = "empty", False, 1.0
         self.glw.viewport().installEventFilter(self)
@@ -159,7 +160,8 @@ class ImagePanel(QFrame):
         return super().eventFilter(obj, ev)
 
     def _levels_set(self) -> None:
-        self._user_levels = tuple(self.hist.getLevels())
+        if not self._setting:                  # the operator dragged the window/level strip
+            self._user_levels = tuple(self.hist.getLevels())
 
     def reset_view(self) -> None:
         """Whole image in view, window/level back to the display's."""
@@ -195,7 +197,9 @@ class ImagePanel(QFrame):
         """Show an (H, W) image (uint8 display values, or float with ``levels``); a window /
         level the operator set on the histogram stays."""
         h, w = img.shape[:2]
-        self.image_item.setImage(img, levels=self._user_levels or levels, autoLevels=False)
+        lv = self._user_levels or levels
+        self.image_item.setImage(img, levels=lv, autoLevels=False)
+        self._programmatic(self.hist.setLevels, *lv)   # the strip's region sets the levels too: in step now
         self._hist_due()
         self.image_item.setRect(QRectF(-0.5, -0.5, w, h))
         if self._shape != (h, w):
@@ -209,8 +213,16 @@ class ImagePanel(QFrame):
             self._hist_dirty = True
             return
         self._hist_dirty = False
-        self.hist.imageChanged(autoLevel=False)
+        self._programmatic(self.hist.imageChanged, autoLevel=False)
         self._hist_timer.start()
+
+    def _programmatic(self, fn, *args, **kw) -> None:
+        """Call ``fn`` without taking the strip's region for a window/level the operator set."""
+        self._setting = True
+        try:
+            fn(*args, **kw)
+        finally:
+            self._setting = False
 
     def _hist_tick(self) -> None:
         if self._hist_dirty:

@@ -128,6 +128,9 @@ def test_a_whole_side_by_clicks(console, qtbot):
         bar_matches_engine(c)
         assert c.win.shot_panels[view].has_image()
     assert c.ctl.state.step == "drill"
+    c.qtbot.wait(1200)                                         # past the histogram's deferral
+    for view in ("ap", "inlet", "teardrop"):                   # every accepted shot in its full window
+        assert tuple(float(v) for v in c.win.shot_panels[view].image_item.levels) == (0.0, 255.0), view
     assert "start_drilling" in c.enabled() and "drilling_done" not in c.enabled()
     c.click("start_drilling")
     assert "drilling_done" in c.enabled() and "start_drilling" not in c.enabled()

@@ -110,3 +110,30 @@ def test_the_histogram_follows_a_live_image_at_most_hist_hz_and_ends_on_the_last
     assert abs(peak() - 230) < 10                        # the last image's histogram
     qtbot.wait(int(2000 / ip.HIST_HZ))
     assert len(calls) == 2                               # nothing new: no more work
+
+
+def test_an_image_shown_right_after_a_clear_keeps_its_full_window(panel, qtbot):
+    """Regression (seen in the autopilot's screenshots): a shot shown while the histogram
+    was deferred took the strip's stale (0, 1) region as its levels and was drawn white."""
+    img = (np.add.outer(np.arange(128), np.arange(128)) % 256).astype(np.uint8)
+    panel.set_image(img)
+    panel.clear_image()
+    panel.set_image(img)                                # within the deferral after the clear
+    qtbot.wait(int(3000 / 2.0))
+    assert tuple(float(v) for v in panel.image_item.levels) == (0.0, 255.0)
+    assert panel._user_levels is None                   # nobody set a window/level
+    shot = qimage_to_array(panel.glw.grab().toImage()).astype(int)
+    drawn = shot[shot.sum(-1) > 3 * 12]                 # the image's pixels, not the background
+    assert (drawn.min(-1) > 250).mean() < 0.2           # a ramp, not a white square
+
+
+def test_a_window_level_the_operator_set_stays_for_the_next_image(panel, qtbot):
+    img = (np.add.outer(np.arange(128), np.arange(128)) % 256).astype(np.uint8)
+    panel.set_image(img)
+    panel.hist.region.setRegion((60, 120))              # as a drag on the strip ends
+    assert panel._user_levels == (60, 120)
+    panel.set_image(img[::-1])
+    qtbot.wait(int(3000 / 2.0))
+    assert tuple(float(v) for v in panel.image_item.levels) == (60.0, 120.0)
+    panel.reset_view()
+    assert panel._user_levels is None
