@@ -157,3 +157,19 @@ def test_guidance_stays_above_the_fold(qtbot, size):
     r = w.guidance.reached
     bottom = r.mapTo(w.left.viewport(), r.rect().bottomLeft()).y()
     assert bottom <= w.left.viewport().height(), (bottom, w.left.viewport().height())
+
+
+def test_demo_controls_show_every_value_without_a_horizontal_scroll(qtbot):
+    """The dock's rows end with their values (mm, degrees): a dock narrower than its rows
+    cut them off ("186 mi") behind a horizontal scroll bar."""
+    make_app()
+    w = MainWindow(load_config(ROOT / "config" / "default.yaml"), demo=True)
+    qtbot.addWidget(w)
+    w.resize(1920, 1080)
+    w.show()
+    qtbot.wait(100)
+    scroll = w.demo_dock.widget()
+    assert w.demo_dock.isVisible()
+    assert scroll.viewport().width() >= w.demo_controls.minimumSizeHint().width(), \
+        (scroll.viewport().width(), w.demo_controls.minimumSizeHint().width())
+    assert w.demo_controls.width() <= scroll.viewport().width()
