@@ -6,8 +6,9 @@ operator differs: :class:`ConsoleOperator` presses the workflow bar's buttons (a
 switch) instead of calling the procedure, and waits until the console shows the new state.
 Time is the same simulated clock; after every clock step Qt events are processed so the
 panels update. Screenshots (``DIR/screenshots/NN-<side>-<step>-<action>.png``) are whole
-window grabs composed with the VTK view's pixels. Without a display it re-runs itself
-under ``xvfb-run``.
+window grabs composed with the VTK view's pixels, and while the "Register from X-rays"
+dialog is open, a grab of it too (``NN-...-<action>-xray-registration.png``). Without a
+display it re-runs itself under ``xvfb-run``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from engine.autopilot.headless import HeadlessOperator, ManualClock
 from engine.autopilot.operator import AutopilotError
 
 BUTTON_ACTIONS = ("capture", "accept", "reject", "retake", "back", "next", "start_drilling", "drilling_done")
+XRAY_DIALOG_BUTTONS = {"accept_xray_registration": "accept", "reject_xray_registration": "reject",
+                       "cancel_xray_registration": "cancel"}
 
 
 class ConsoleOperator(HeadlessOperator):
@@ -45,6 +48,10 @@ class ConsoleOperator(HeadlessOperator):
             return bar.buttons[action]
         if action == "select_side":
             return bar.side_buttons[arg]
+        if action == "register_xray":                # opens the dialog and starts the run
+            return self.capp.win.register_button
+        if action in XRAY_DIALOG_BUTTONS:
+            return self.capp.win.xray_dialog.buttons[XRAY_DIALOG_BUTTONS[action]]
         if action == "confirm":                      # the question's answer button, in the window
             self._pump(30)
             return self.capp.win.confirm_bar.buttons.get(arg)
@@ -82,6 +89,9 @@ class ConsoleOperator(HeadlessOperator):
             left -= dt
             self._pump(2)
 
+    def pause_real(self, seconds: float) -> None:
+        self._pump(max(1, int(round(seconds * 1000))))
+
     def screenshot(self, action: str, arg=None) -> None:
         from console.screenshot import save_screenshot
 
@@ -90,6 +100,11 @@ class ConsoleOperator(HeadlessOperator):
         name = f"{self.n:02d}-{(st.side or 'none')}-{st.step or 'start'}-{action}{'-' + arg if arg else ''}.png"
         save_screenshot(self.capp.win, self.shots_dir / name, [self.capp.win.view3d])
         self.screenshots.append(name)
+        dialog = self.capp.win.xray_dialog
+        if dialog.isVisible():
+            extra = name.replace(".png", "-xray-registration.png")
+            dialog.grab().save(str(self.shots_dir / extra))
+            self.screenshots.append(extra)
 
 
 def _ensure_display() -> int | None:

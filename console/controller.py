@@ -4,7 +4,8 @@ The console only paints. Every decision and every projection is the engine's: bu
 enabled from ``ProcedureState.allowed``; images arrive as displayed (``shown``) with their
 edge labels and 3D frusta; the live cannula arrives as overlays per shot
 (``OverlayEvent``); the side check as a ``SideCheckEvent``; questions as a
-``ConfirmRequest`` answered with a button of the confirm bar (never a modal dialog).
+``ConfirmRequest`` answered with a button of the confirm bar (never a modal dialog);
+"Register from X-rays" in its non-modal dialog (``console.dialogs.xray_registration``).
 Clicks become ``procedure.do(action)``; the demo controls send commands to ``stack.sim``.
 Events arrive through the :class:`EngineBridge` on the GUI thread; high-rate ones are
 coalesced so the GUI never falls behind. GUI thread only.
@@ -23,6 +24,7 @@ from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, Too
 from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent, ProcedureState,
                                      RegistrationEvent, ShotEvent, SideCheckEvent, StoredViewEvent, TargetViewEvent)
 from engine.workflow_model import VIEW_NAMES
+from engine.xray_registration_events import XrayRegistrationEvent, XrayRegistrationProgress
 
 CANNULA_REDRAW_MM, CANNULA_REDRAW_DEG = 1.0, 0.5   # 3D cannula redrawn beyond tracker noise (paint budget)
 STATE_COLORS = {"ok": "#5fd37a", "stale": "#e8b03a", "lost": "#ff5a5a"}
@@ -92,7 +94,8 @@ class ConsoleController(QObject):
         win.view3d.set_max_rate(self.cfg.ui.view3d_max_hz, self.cfg.ui.view3d_multisamples)
         self.block_meter = GuiBlockMeter(self)
         b = self.bridge = EngineBridge(coalesce=(TrackingEvent, ToolPoseEvent, PreviewFrameEvent, ProcedureState,
-                                                 OverlayEvent, GuidanceEvent, AssessmentEvent))
+                                                 OverlayEvent, GuidanceEvent, AssessmentEvent,
+                                                 XrayRegistrationProgress))
         b.error_handler = lambda msg: self.win.show_banner(f"Console error: {msg}")
         for kind, slot in ((TrackingEvent, self.on_tracking), (ToolPoseEvent, self.on_tool),
                            (PreviewFrameEvent, self.on_preview), (PreviewStatusEvent, self.on_preview_status),
@@ -101,7 +104,9 @@ class ConsoleController(QObject):
                            (RegistrationEvent, self.on_registration), (MessageEvent, self.on_message),
                            (GuidanceEvent, self.on_guidance), (AssessmentEvent, self.on_assessment),
                            (TargetViewEvent, self.on_target_view), (StoredViewEvent, self.on_stored_view),
-                           (ErrorEvent, self.on_error)):
+                           (ErrorEvent, self.on_error),
+                           (XrayRegistrationProgress, win.xray_dialog.show_progress),
+                           (XrayRegistrationEvent, self.on_xray_registration)):
             b.on(kind, slot)
         self._unsub = [stack.engine.subscribe(b.post), stack.procedure.subscribe(b.post)]
         self._links = []          # window signals -> this controller: cut on detach (a new stack, a new controller)
@@ -109,6 +114,8 @@ class ConsoleController(QObject):
         self._link(win.workflow_bar.side_selected, lambda s: self.stack.procedure.do("select_side", s))
         self._link(win.confirm_bar.answered,
                    lambda rid, answer: self.stack.procedure.do("confirm", {"id": rid, "answer": answer}))
+        self._link(win.register_xray_requested, self.open_xray_registration)
+        self._link(win.xray_dialog.action, self.stack.procedure.do)
         for key, button in win.return_buttons.items():
             self._link(button.clicked, lambda _=False, k=key: self.stack.procedure.do("return_to", None if k == "end" else k))
         self.target_view: TargetViewEvent | None = None
@@ -140,6 +147,19 @@ class ConsoleController(QObject):
     def on_action(self, name: str):
         self.stack.procedure.do(name)
 
+    def open_xray_registration(self):
+        """Show the registration dialog (non-modal) and start a run when one may start."""
+        d = self.win.xray_dialog
+        d.show()
+        d.raise_()
+        if self.state is not None and self.state.allowed.get("register_xray", (False, ""))[0]:
+            self.stack.procedure.do("register_xray")
+
+    def on_xray_registration(self, ev: XrayRegistrationEvent):
+        self.win.xray_dialog.show_event(ev)
+        if ev.status == "running":
+            self.win.xray_dialog.show()
+
     def on_carm_controls(self, joints: dict):
         r = self.stack.sim.set_carm(**joints)
         if not r.ok:
@@ -162,6 +182,10 @@ class ConsoleController(QObject):
         self.win.stage.set_focus(st.focus)
         self.win.workflow_bar.update_state(dict(st.allowed), st.side, st.step, dict(st.step_counts))
         self.win.confirm_bar.ask(st.confirm)
+        self.win.xray_dialog.update_allowed(st.allowed)
+        ok, why = st.allowed.get("register_xray", (False, ""))
+        self.win.register_button.setToolTip(self.win.register_button.toolTip().split("\n")[0]
+                                            + ("" if ok else f"\n{why}"))
         self.win.summary.setText(summary_html(st.summaries))
         for key, button in self.win.return_buttons.items():
             ok, why = st.allowed.get("return_to" if key == "end" else f"return_to:{key}", (False, "not available"))
@@ -254,6 +278,13 @@ class ConsoleController(QObject):
 
     def on_shot(self, ev: ShotEvent):
         self.shots[ev.shot_id] = ev
+        if ev.refreshed:                   # a new registration: its labels and 3D frustum, not a new shot
+            for key, sid in self.shown.items():
+                if sid == ev.shot_id:
+                    self._show_shot(key, sid)
+            if self.pending_shown == ev.shot_id:
+                self._put_image(self.win.pending_panel, ev)
+            return
         self._show_pending(ev)
 
     def _show_pending(self, ev: ShotEvent, caption: str = "PENDING — NOT ACCEPTED"):

@@ -16,6 +16,7 @@ from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QHBoxLayout, QLabel, QMainWindow, QProgressBar, QPushButton,
                                QScrollArea, QSizePolicy, QVBoxLayout, QWidget)
 
+from console.dialogs.xray_registration import XrayRegistrationDialog
 from console.panels.banner import Banner
 from console.panels.confirm_bar import ConfirmBar
 from console.panels.demo_controls import DemoControls
@@ -40,6 +41,7 @@ class MainWindow(QMainWindow):
     open_ct_requested = Signal()
     open_session_requested = Signal()
     export_requested = Signal()
+    register_xray_requested = Signal()
 
     def __init__(self, cfg: Config, demo: bool = True):
         super().__init__()
@@ -80,6 +82,12 @@ class MainWindow(QMainWindow):
             returns.addWidget(b)
             self.return_buttons[key] = b
         lv.addLayout(returns)
+        self.register_button = QPushButton("Register from X-rays")
+        self.register_button.setToolTip("2D/3D registration of the CT from the accepted AP and inlet shots "
+                                        "(a window shows it; nothing is used until you accept)")
+        self.register_button.clicked.connect(self.register_xray_requested.emit)
+        lv.addWidget(self.register_button)
+        self.xray_dialog = XrayRegistrationDialog(self)        # non-modal; opened by the button or menu
         self.guidance = GuidancePanel()
         self.assessment = AssessmentPanel()
         lv.addWidget(self.side_warning)
@@ -169,7 +177,7 @@ class MainWindow(QMainWindow):
         self.summary.setStyleSheet(f"font-size: {int(round(20 * scale))}px; color: #e8eaed;")
         self.guidance.set_scale(scale)
         self.assessment.set_scale(scale)
-        for b in self.return_buttons.values():
+        for b in (*self.return_buttons.values(), self.register_button):
             b.setMinimumHeight(max(40, int(round(52 * scale))))
             b.setStyleSheet(f"font-size: {max(12, int(round(17 * scale)))}px; padding: 2px;")
         if self.demo_dock is not None:
@@ -204,7 +212,8 @@ class MainWindow(QMainWindow):
         m = self.menuBar().addMenu("&File")
         for text, key, sig in (("Open CT…", "Ctrl+O", self.open_ct_requested),
                                ("Open / resume session…", "Ctrl+Shift+O", self.open_session_requested),
-                               ("Export report…", "Ctrl+E", self.export_requested)):
+                               ("Export report…", "Ctrl+E", self.export_requested),
+                               ("Register from X-rays…", "Ctrl+R", self.register_xray_requested)):
             a = QAction(text, self)
             a.setShortcut(QKeySequence(key))
             a.triggered.connect(sig.emit)

@@ -11,7 +11,8 @@ allowed, which shots are in view, the side check, the questions to answer before
 capture (:class:`ConfirmRequest`: never a modal dialog), each shot's checks, the view
 guidance and "Return to" (``engine.procedure_guidance``), the live safe-diameter assessment in
 the drill step and the predicted / achieved trajectories journaled at Start drilling /
-Drilling done (``engine.procedure_assessment``).
+Drilling done (``engine.procedure_assessment``), "Register from X-rays" on a worker of its own
+with the surgeon's accept or reject (``engine.procedure_xray_registration``).
 An exposure is never refused: a capture always ends as a recorded shot (or, when the disk
 fails, as an error that stops capture with nothing already written lost).
 """
@@ -39,6 +40,7 @@ from engine.procedure_prompt import focus, prompt
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
                                      ShotEvent)
 from engine.procedure_live import LiveView
+from engine.procedure_xray_registration import ACTIONS as XRAY_ACTIONS, ENDED as XRAY_ENDED, XrayRegistrationLive
 from engine.registration_state import CurrentRegistration, RegistrationInfo
 from engine.workflow_model import WorkflowError
 from engine.xray import shot_poses
@@ -94,6 +96,8 @@ class Procedure:
         self.guidance = GuidanceLive(cfg, self._publish, self.registration, ct.plans if ct else None, centres,
                                      target_renderer, clock)
         self.shots: dict[str, ShotEvent] = {}
+        self.xray_registration = None if ct is None else XrayRegistrationLive(
+            cfg, ct, self.registration, session, self._publish, lambda n: self.do(XRAY_ENDED, n), clock=clock)
         self._unsub_reg = self.registration.subscribe(lambda info: self.do("_registration", info))
 
     # -- plumbing -----------------------------------------------------------------------
@@ -145,6 +149,8 @@ class Procedure:
         self._thread = None
         self.xray.stop()
         ok = self.guidance.stop() and ok
+        if self.xray_registration is not None:
+            ok = self.xray_registration.stop() and ok
         if self.assessment is not None:
             ok = self.assessment.stop() and ok
         return ok
@@ -213,6 +219,8 @@ class Procedure:
             self._carm_reference(arg)
         elif action == "_calibration":
             self._use_calibration(arg)
+        elif action in XRAY_ACTIONS:
+            self._xray_registration(action, arg)
         else:
             try:
                 side = self.session.workflow.active
@@ -233,6 +241,19 @@ class Procedure:
                                       self.shots)
         if why:
             self._publish(MessageEvent(self.clock(), "warn", why))
+        self._publish_state()
+
+    def _xray_registration(self, action: str, arg) -> None:
+        """Register from X-rays: start, cancel, accept, reject (``procedure_xray_registration``)."""
+        wf = self.session.workflow
+        side = wf.side()
+        if self.xray_registration is None:
+            said = ("warn", "no CT: nothing to register")
+        else:
+            said = self.xray_registration.do(action, arg, wf.active, {s: wf.sides[s].accepted for s in wf.sides},
+                                             self.shots, bool(side and side.drill == "drilling"))
+        if said:
+            self._publish(MessageEvent(self.clock(), *said))
         self._publish_state()
 
     def _carm_reference(self, joints) -> None:
@@ -266,10 +287,27 @@ class Procedure:
         T = info.T_P_Pre.matrix if info.T_P_Pre is not None else None
         if info.version > 0:
             self.session.note_registration(T, info.method, json_safe(dict(info.details)))
+            self._reanchor_shots(info)
+            self.guidance.registration_changed()
         inv = info.T_P_Pre.inverse().matrix if info.T_P_Pre is not None else None
         self._publish(RegistrationEvent(self.clock(), info.known, ro(T), info.method, info.details, ro(inv)))
         if not info.known and info.details.get("error"):
             self._publish(MessageEvent(self.clock(), "error", f"not registered: {info.details['error']}"))
+
+    def _reanchor_shots(self, info: RegistrationInfo) -> None:
+        """A new registration: each anchored shot's pose in the CT, edge labels and frustum
+        follow it (republished with ``refreshed``: not a new exposure)."""
+        import dataclasses
+
+        for sid, ev in list(self.shots.items()):
+            if ev.T_P_source is None:
+                continue
+            T_pre = info.T_P_Pre.inverse() @ RigidTransform(ev.T_P_source) if info.known else None
+            p = present(ev.display, T_pre, ev.K, self.cfg.display, self.cfg.carm.sdd_mm)
+            self.shots[sid] = new = dataclasses.replace(
+                ev, T_pre_source=ro(T_pre.matrix) if T_pre is not None else None, shown=p.shown, labels=p.labels,
+                frustum=p.frustum, refreshed=True)
+            self._publish(new)
 
     def _use_calibration(self, arg: dict) -> None:
         """A calibration now in use (``Stack.apply_calibration``): shot poses and overlays use
@@ -398,7 +436,8 @@ class Procedure:
                        ro(K), ro(T_P_source.matrix) if T_P_source is not None else None,
                        ro(T_pre.matrix) if T_pre is not None else None, overlay_ok, tuple(reasons), t_exposure,
                        p.shown, p.labels, p.frustum, tuple(warnings),
-                       MappingProxyType({k: ro(v) for k, v in (tracker or {}).items() if v is not None}))
+                       MappingProxyType({k: ro(v) for k, v in (tracker or {}).items() if v is not None}),
+                       tuple(circle) if circle is not None else None)
         self.shots[shot_id] = ev
         return ev
 
@@ -468,6 +507,9 @@ class Procedure:
             self.assessment.set_active(wf.active if step == "drill" else None)
         self.guidance.update(wf.active, step, accepted, self.shots)
         allowed.update(self.guidance.allowed(wf.active, accepted, self.shots))
+        if self.xray_registration is not None:
+            allowed.update(self.xray_registration.allowed(wf.active, {s: wf.sides[s].accepted for s in wf.sides},
+                                                          self.shots, bool(side and side.drill == "drilling")))
         summaries = {s: MappingProxyType(wf.summary(s)) for s in wf.sides if wf.sides[s].step == "done"}
         can_shoot = getattr(self.xray, "can_shoot", False)
         safe = {s: MappingProxyType({"predicted": self.session.predicted_assessments.get(s),

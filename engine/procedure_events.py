@@ -72,7 +72,10 @@ class ShotEvent:
     ``overlay_ok`` False for flagged shots (``reasons``); ``warnings``: the source's and
     the procedure's checks (geometry tags, positioner angles, patient identity);
     ``tracker``: device name -> 4x4 ``T_S_<marker>`` at the exposure (C-arm, patient,
-    cannula, calibration phantom: what a calibration needs)."""
+    cannula, calibration phantom: what a calibration needs); ``fov_circle_px`` (u, v, r) the
+    detector's round field of view in ``image`` (None: not recorded); ``refreshed`` True for
+    a shot published again because the registration changed (its ``T_pre_source``, labels
+    and frustum follow it): not a new exposure."""
 
     shot_id: str
     side: Optional[str]
@@ -91,6 +94,8 @@ class ShotEvent:
     frustum: Optional[Frustum] = None
     warnings: tuple = ()
     tracker: Mapping[str, np.ndarray] = None
+    fov_circle_px: Optional[tuple] = None
+    refreshed: bool = False
 
 
 @dataclass(frozen=True, eq=False)

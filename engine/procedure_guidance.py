@@ -156,6 +156,14 @@ class GuidanceLive:
         if key != old:
             self._reading()
 
+    def registration_changed(self) -> None:
+        """A new registration (e.g. from X-rays): the target's joints, and its DRR, follow it."""
+        with self._lock:
+            self._target_j = self._target_for = self._T_target = None
+            self._streak = None
+            self._render_wanted = self._target is not None and self._target.mode == "standard"
+        self._reading()
+
     def set_reference(self, joints: CArmJoints, T_S_C: RigidTransform) -> None:
         """A real C-arm's base from its tracked marker at ``joints`` read off its display."""
         base = base_from_reference(self.kin, T_S_C @ self.cfg.carm.T_C_Source, joints)

@@ -12,7 +12,8 @@ Journal records (one JSON object a line; ``seq``, ``t`` = session seconds, ``utc
 ``capture`` {shot, tag, exposure_s[, recovered]}, ``action`` {action, arg},
 ``assessment`` {side, kind ("achieved" | "predicted"; absent: achieved), max_safe_diameter_mm:
 {"60": d, "90": d}[, details]}, ``overlay`` {shot, points},
-``registration`` {method, T_P_Pre, details}, ``calibration`` {kind, file, sha256, values, record},
+``registration`` {method, T_P_Pre, details}, ``xray_registration`` {outcome, details} (a
+registration from X-rays that set nothing: rejected, refused, cancelled, failed), ``calibration`` {kind, file, sha256, values, record},
 ``resumed`` {software_version}, ``closed``. Session time runs on ``clock`` (monotonic) and
 continues after a resume from the last journaled time (the crash gap is not counted).
 
@@ -215,6 +216,14 @@ class Session(RecordedSession, NamedActions):
         self._write(rec)
         self.registrations.append({k: rec[k] for k in ("method", "T_P_Pre", "details")})
         self._log.info("registration set: method %s", method)
+
+    def note_xray_registration(self, outcome: str, details: Optional[Mapping] = None) -> None:
+        """Journal a registration from X-rays that set nothing (``outcome`` rejected | refused
+        | cancelled | failed) with its facts; an accepted one is a ``registration`` record."""
+        rec = {"type": "xray_registration", "outcome": str(outcome), "details": dict(details or {})}
+        self._write(rec)
+        self.xray_registrations.append({k: rec[k] for k in ("outcome", "details")})
+        self._log.info("registration from X-rays not used: %s", outcome)
 
     def note_calibration(self, kind: str, path, sha256: str, values: Mapping, record: Mapping) -> None:
         """Journal a calibration accepted while running (``kind`` carm | tool | registration):

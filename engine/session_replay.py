@@ -67,6 +67,7 @@ class RecordedSession:
         self.assessments: dict[str, dict[str, float]] = {}
         self.predicted_assessments: dict[str, dict[str, float]] = {}
         self.registrations: list[dict] = []      # registrations made while running, in order
+        self.xray_registrations: list[dict] = []  # registrations from X-rays that set nothing
         self.calibrations: list[dict] = []       # calibrations accepted while running, in order
         self.shots_on_disk: list[str] = []
         self.missing_on_disk: list[str] = []
@@ -126,6 +127,8 @@ class RecordedSession:
             self.calibrations.append({k: rec.get(k) for k in ("t", "utc", "kind", "file", "sha256", "record")})
         elif kind == "registration":
             self.registrations.append({k: rec.get(k) for k in ("t", "utc", "method", "T_P_Pre", "details")})
+        elif kind == "xray_registration":
+            self.xray_registrations.append({k: rec.get(k) for k in ("t", "utc", "outcome", "details")})
         elif kind in ("overlay", "resumed", "closed"):
             self.closed_cleanly = kind == "closed"
         else:

@@ -15,7 +15,9 @@ registration — each measured in the simulated OR, put in use, and compared wit
    against the divot's drawn position in the (tracked) phantom's frame. One tracker sample
    per pose, as a wizard records them.
 4. The patient back on the table. **Registration**: the one made from the CT's reference
-   frame when the CT loaded (``registration.state: markers``), else made now the same way.
+   frame when the CT loaded (``registration.state: markers``), else made now the same way;
+   with ``registration.state: unknown`` (the CT's frame is not used: a CT taken without the
+   marker) none here — the procedure registers from its first X-rays (``xray_step``).
 Each result is put in use (``Stack.apply_calibration``, ``stack.registration``; journaled)
 and the operator's tool follows; with ``files_dir`` each is saved there too, as a lab keeps
 them (``SOURCE.yaml``, ``TOOL.yaml``, ``REG.yaml``: a config loads them). Errors against the
@@ -221,6 +223,12 @@ class LabSetup:
         from engine.marker_registration import register_loaded_ct
 
         info = self.stack.registration.get()
+        if self.cfg.registration.state == "unknown" and not info.known:
+            self._record("registered", method="xray", fre_mm=None, deferred=True)
+            return {"method": "xray", "made": "in the procedure, from the first side's AP and inlet X-rays "
+                                              "(registration.state unknown: the CT's reference frame is not used)",
+                    "fre_mm": None, "spheres": None, "marker_sha256": None, "warnings": [], "T_P_Pre": None,
+                    "truth": None}
         made = "when the CT loaded"
         if not (info.known and info.method == "markers"):
             found = register_loaded_ct(self.cfg, self.stack.ct.volume)

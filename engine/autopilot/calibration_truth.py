@@ -66,6 +66,9 @@ def format_setup(setup: dict) -> str:
     """Three lines: each set-up measurement's own errors, then its errors against the truth."""
     c, t, r = setup["carm"], setup["tool"], setup["registration"]
     ct, tt, rt = c["truth"], t["truth"], r["truth"]
+    reg = (f"  registration ({r['method']}, {r['made']}): FRE {r['fre_mm']:.3f} mm; vs truth "
+           f"{rt['corridor_tre_max_mm']:.3f} mm at the S2AI corridors, {rt['angle_deg']:.4f} deg" if rt else
+           f"  registration: {r['made']}")
     return "\n".join([
         f"set-up (simulated OR): C-arm {c['shots_used']} of {c['exposures']} calibration shots, reprojection "
         f"{c['rms_px']:.2f} px / {c['rms_mm_iso']:.3f} mm at the isocentre; vs truth {ct['calibrated']['distance_mm']:.2f} mm "
@@ -73,6 +76,17 @@ def format_setup(setup: dict) -> str:
         f"detector at the isocentre (the configured T_C_Source: {ct['nominal']['reprojection_detector_mm']:.2f} mm)",
         f"  cannula: pivot RMS {t['pivot_rms_mm']:.2f} mm ({t['pivot_poses']} poses, {t['pivot_spread_deg']:.0f} deg), "
         f"spin {t['spin_rms_deg']:.3f} deg, divot check {t['check_error_mm']:.2f} mm; vs truth tip "
-        f"{tt['tip_error_mm']:.2f} mm, axis {tt['axis_error_deg']:.3f} deg",
-        f"  registration ({r['method']}, {r['made']}): FRE {r['fre_mm']:.3f} mm; vs truth "
-        f"{rt['corridor_tre_max_mm']:.3f} mm at the S2AI corridors, {rt['angle_deg']:.4f} deg"]) + "\n"
+        f"{tt['tip_error_mm']:.2f} mm, axis {tt['axis_error_deg']:.3f} deg", reg]) + "\n"
+
+
+def format_xray_registration(d: dict) -> str:
+    """One line: the registration from X-rays the autopilot accepted (or not), vs the truth."""
+    head = (f"registration from X-rays ({', '.join(d['shot_ids'])}; {d['start_text']}): "
+            f"{'accepted' if d['accepted'] else 'not accepted'}, similarity {d['similarity']}, {d['seconds']} s")
+    t = d.get("truth")
+    if not t:
+        return head + f" ({d['message']})\n"
+    s, r = t["start"], t["result"]
+    return (head + f"; vs truth {r['target_error_mm']:.2f} mm at the anatomy (40-70 mm), {r['angle_deg']:.3f} deg, "
+            f"{r['corridor_tre_max_mm']:.2f} mm max at the S2AI corridors (start: {s['target_error_mm']:.1f} mm, "
+            f"{s['angle_deg']:.1f} deg)\n")

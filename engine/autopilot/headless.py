@@ -12,12 +12,16 @@ watchdog, the rest detection that triggers the still preview (``drr.still_s``), 
 seed and config give the same timeline, shots and counts.
 
 ``act`` runs ``procedure.do(action, arg)`` and waits until the procedure's worker has
-handled it; a refusal (the procedure's warning message) or a failure raises AutopilotError. Call the operator from one thread (the script's); the clock is thread-safe.
+handled it; a refusal (the procedure's warning message) or a failure raises AutopilotError.
+A registration from X-rays runs seconds of real CPU on its own worker while the simulated
+clock stands still: :meth:`HeadlessOperator.wait_xray_registration` waits for it in real
+time. Call the operator from one thread (the script's); the clock is thread-safe.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from typing import Optional
 
 import numpy as np
@@ -27,9 +31,11 @@ from engine.events import ErrorEvent, PreviewFrameEvent
 from engine.kinematics import Tool
 from engine.procedure import MessageEvent
 from engine.procedure_events import GuidanceEvent
+from engine.xray_registration_events import XrayRegistrationEvent
 
 STEP_S = 0.5             # the longest clock step before the engine thread catches up
 WAIT_S = 30.0            # real seconds an action or a catch-up may take before giving up
+XRAY_REGISTRATION_WAIT_S = 300.0   # real seconds a registration from X-rays may take (2 shared cores)
 
 
 class ManualClock:
@@ -66,6 +72,7 @@ class HeadlessOperator:
         self._lock = threading.Lock()
         self._frame: Optional[PreviewFrameEvent] = None
         self._guidance: Optional[GuidanceEvent] = None
+        self._xray_registration: Optional[XrayRegistrationEvent] = None
         self._errors: list[str] = []
         self._warnings: list[str] = []
         self._unsub = [stack.engine.subscribe(self._on_engine), stack.procedure.subscribe(self._on_procedure)]
@@ -86,6 +93,9 @@ class HeadlessOperator:
         if isinstance(ev, GuidanceEvent):
             with self._lock:
                 self._guidance = ev
+        elif isinstance(ev, XrayRegistrationEvent):
+            with self._lock:
+                self._xray_registration = ev
         elif isinstance(ev, ErrorEvent):
             with self._lock:
                 self._errors.append(f"{ev.where}: {ev.message}")
@@ -145,6 +155,35 @@ class HeadlessOperator:
         """The GuidanceEvent the console shows now (the move left to the view), or None."""
         with self._lock:
             return self._guidance
+
+    def registered(self) -> bool:
+        """Whether the CT is registered to the patient marker now (the status bar says it)."""
+        return self.stack.registration.get().known
+
+    def xray_registration(self) -> Optional[XrayRegistrationEvent]:
+        """The registration from X-rays on screen now (its last status event), or None."""
+        with self._lock:
+            return self._xray_registration
+
+    def wait_xray_registration(self, timeout_s: float = XRAY_REGISTRATION_WAIT_S) -> XrayRegistrationEvent:
+        """Wait (real time; the simulated clock stands still) until the registration from
+        X-rays started last has ended ("done", "failed", "cancelled") and the console shows
+        it; returns that event. AutopilotError after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            ev = self.xray_registration()
+            if ev is not None and ev.status != "running":
+                break
+            if time.monotonic() > deadline:
+                raise AutopilotError(f"the registration from X-rays did not end within {timeout_s:g} s")
+            self.pause_real(0.05)
+        if not self.stack.procedure.wait_until_idle(self.wait_s):
+            raise AutopilotError("the procedure did not publish the registration's result")
+        return ev
+
+    def pause_real(self, seconds: float) -> None:
+        """Let ``seconds`` of real time pass (the console's operator processes Qt events)."""
+        time.sleep(seconds)
 
     def shot(self, shot_id: str):
         return self.stack.procedure.shots.get(shot_id)

@@ -1,8 +1,9 @@
 """The headless autopilot run: a whole simulated procedure on the engine alone, its files.
 
 :func:`run_headless` checks that the config describes the simulated OR (``tracking.source``
-and ``xray.source`` ``sim``, registration known or from the CT's markers, a CT with S2AI
-plans: the built-in phantom), builds the stack on a
+and ``xray.source`` ``sim``, a CT with S2AI plans: the built-in phantom; the registration
+known, from the CT's markers, or unknown: then registered from X-rays in the procedure),
+builds the stack on a
 :class:`~engine.autopilot.headless.ManualClock` with its session in ``OUT/session``, runs the
 lab set-up first (:class:`~engine.autopilot.calibration_run.LabSetup`: C-arm, cannula and
 registration measured in the simulated OR and used for the procedure; ``calibrate=False``
@@ -11,7 +12,8 @@ stops the stack (closing the session) and writes ``OUT/report.json`` (``report/1
 session as recorded, read back like ``main.py report`` does), ``OUT/autopilot.json`` (the
 script's decisions: every preview look, shot verdict and alignment check, with the
 criteria's measures; ``setup``: the set-up's errors and their comparison with the simulated
-truth) and the set-up's results as calibration files a config can load
+truth; ``registration_xray``: the registration from X-rays, when the procedure made one, and
+its errors against the truth) and the set-up's results as calibration files a config can load
 (``OUT/calibration/{SOURCE,TOOL,REG}.yaml``). The report is written even when the script
 stops early (the session holds what was done). Blocks the calling thread; seconds to minutes.
 """
@@ -51,8 +53,6 @@ def check_config(cfg: Config) -> None:
         raise AutopilotSetupError(f"autopilot needs tracking.source 'sim', not {cfg.tracking.source!r}")
     if cfg.xray.source != "sim":
         raise AutopilotSetupError(f"autopilot needs xray.source 'sim', not {cfg.xray.source!r}")
-    if cfg.registration.state == "unknown":
-        raise AutopilotSetupError("autopilot needs a registration: registration.state known or markers")
 
 
 def check_out(out: Path) -> Path:
@@ -124,10 +124,13 @@ def finish(cfg: Config, out: Path, session_dir: Path, sides, seed: int, error, l
     session = Session.open(session_dir, readonly=True)
     report = build_report(session, include_patient_identity=cfg.report.include_patient_identity)
     setup = next((d for d in log if d.get("event") == "setup"), None)
+    xreg = [d for d in log if d.get("event") == "xray_registration"]
     summary = {"schema": SCHEMA, "research_use_only": True, "out": str(out), "session": str(session_dir),
                "sides": list(sides), "seed": int(seed), "finished": error is None, "error": error,
                "clock": "simulated", "simulated_s": round(simulated_s, 3), "wall_s": round(wall_s, 3),
-               **extra, "setup": None, "decisions": [d for d in log if d is not setup]}
+               **extra, "setup": None,
+               "registration_xray": {k: v for k, v in xreg[-1].items() if k != "event"} if xreg else None,
+               "decisions": [d for d in log if d is not setup]}
     if setup is not None:
         summary["setup"] = {k: v for k, v in setup.items() if k != "event"}
     _write_json(out / "report.json", report)

@@ -15,6 +15,9 @@ accepted shots agree with the plan (``engine.autopilot.alignment``), drilled
 predicted and achieved safe diameters the procedure journaled are logged) and verified: a
 verification shot in ``verify_view`` — guided, by "Return to" that view's accepted pose
 (no hunting, no exposure to find it); unguided, hunted as before — then ``next`` to Done.
+Without a registration (``registration.state: unknown``) there is no preview and no
+guidance: the first views are hunted with X-rays and, once AP and inlet are accepted, the
+CT is registered from them (``engine.autopilot.xray_step``); the rest goes on as above.
 
 Every workflow change goes through ``op.act`` (buttons); nothing here calls the session.
 ``log`` collects one dict per decision (looks, shots, alignment checks) for autopilot.json.
@@ -32,6 +35,7 @@ from engine.autopilot.alignment import alignment, drilled_miss, wire_offset_px
 from engine.autopilot.assistant import CARM_IMPRECISION, Assistant, Durations, Hand, Imprecision
 from engine.autopilot.criteria import view_quality
 from engine.autopilot.operator import AutopilotError
+from engine.autopilot.xray_step import hunt_with_xrays, register_from_xrays, registered, true_pose_in_ct
 from engine.ct.phantom import view_direction, view_target
 from engine.geometry import RigidTransform
 from engine.tracking.carm_kinematics import CArmJoints, CArmLimitError
@@ -75,6 +79,8 @@ class ProcedureScript:
             st = self.op.state()
             if st.step in VIEWS:
                 self.acquire(side, st.step)
+                if not registered(self.op) and self.op.state().allowed.get("register_xray", (False,))[0]:
+                    register_from_xrays(self, side)
             elif st.step == "drill":
                 self.align(side)
                 self.drill(side)
@@ -131,7 +137,10 @@ class ProcedureScript:
             raise AutopilotError(f"{side} {view}: out of the C-arm's reach ({exc})") from None
 
     def acquire(self, side: str, view: str, verification: bool = False) -> str:
-        """Find ``view`` (guided or by the preview), shoot, judge; returns the accepted shot's id."""
+        """Find ``view`` (guided or by the preview; by X-rays while not registered), shoot,
+        judge; returns the accepted shot's id."""
+        if not registered(self.op):
+            return hunt_with_xrays(self, side, view)
         if self.guided:
             return self.acquire_guided(side, view, verification)
         goal = self.target_joints(view, side)
@@ -175,12 +184,13 @@ class ProcedureScript:
             self.op.elapse(self.d.draw(self.rng, "look"))            # reading the display again
             self._record("move", side, view, move=moves, guidance=guidance_dict(self.op.guidance()))
 
-    def _shot(self, side: str, view: str, verification: bool, shots: int) -> tuple[Optional[str], int]:
+    def _shot(self, side: str, view: str, verification: bool, shots: int,
+              limit: int = MAX_SHOTS_PER_VIEW) -> tuple[Optional[str], int]:
         """Shoot; (the accepted shot's id or None, the rejected shots so far)."""
         sid = self.shoot(side, view, verification)
         if sid is None:
             shots += 1
-            if shots >= MAX_SHOTS_PER_VIEW:
+            if shots >= limit:
                 raise AutopilotError(f"{side} {view}: {shots} shots rejected")
         return sid, shots
 
@@ -207,10 +217,13 @@ class ProcedureScript:
             raise AutopilotError(f"{side} {view}: the capture left no pending shot")
         self.op.elapse(self.d.draw(self.rng, "exposure") + self.d.draw(self.rng, "look"))
         extra = {}
-        if not shot.overlay_ok or shot.T_pre_source is None:
+        T_pre_source = shot.T_pre_source
+        if T_pre_source is None and not registered(self.op):       # judged by the image itself
+            T_pre_source, extra["judged"] = true_pose_in_ct(self.op, shot), "image (not registered)"
+        if not shot.overlay_ok or T_pre_source is None:
             ok, extra["flagged"] = False, list(shot.reasons) or ["not anchored"]
         else:
-            q = self._judge(view, side, shot.K, shot.T_pre_source, shot.display)
+            q = self._judge(view, side, shot.K, T_pre_source, shot.display)
             ok, extra["quality"] = q.ok, q.to_dict()
             if verification:
                 tool_T, patient_T = self.op.tracked("tool"), self.op.tracked("patient")

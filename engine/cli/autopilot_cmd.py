@@ -56,7 +56,7 @@ def parse_sides(text: str) -> tuple[str, ...]:
 
 
 def run(args) -> int:
-    from engine.autopilot.calibration_truth import format_setup
+    from engine.autopilot.calibration_truth import format_setup, format_xray_registration
     from engine.autopilot.runner import AutopilotSetupError, check_config, check_out, run_headless
     from engine.report import format_text
 
@@ -77,6 +77,8 @@ def run(args) -> int:
         sys.stdout.write(format_text(result.report))
         if result.summary.get("setup"):
             sys.stdout.write("\n" + format_setup(result.summary["setup"]))
+        if result.summary.get("registration_xray"):
+            sys.stdout.write(format_xray_registration(result.summary["registration_xray"]))
         sys.stdout.write(f"\nsimulated {result.summary['simulated_s']:.0f} s in {result.summary['wall_s']:.1f} s; "
                          f"files in {out}\n")
     if result.error:

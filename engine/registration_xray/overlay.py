@@ -29,7 +29,8 @@ def drr_for_shot(projector: Projector, shot, T_P_Pre: RigidTransform, *,
     return projector.render(view, step_mm=step_mm)
 
 
-def _unit_range(img: np.ndarray, mask=None) -> np.ndarray:
+def unit_range(img: np.ndarray, mask=None) -> np.ndarray:
+    """``img`` windowed to [0, 1] between its 1st and 99th percentile (inside ``mask``)."""
     a = np.asarray(img, np.float64)
     sel = a[mask] if mask is not None and np.any(mask) else a.ravel()
     lo, hi = np.percentile(sel, (1, 99)) if sel.size else (0.0, 1.0)
@@ -40,7 +41,7 @@ def edge_overlay(raw: np.ndarray, low: float = 0.08, high: float = 0.2,
                  blur_px: float = 1.0) -> np.ndarray:
     """Bool (H, W): the edges (Canny, thresholds as fractions of the range) of a DRR's
     line integrals, to draw over the shot."""
-    g = _unit_range(raw)
+    g = unit_range(raw)
     if blur_px > 0:
         g = cv2.GaussianBlur(g, (0, 0), blur_px)
     u8 = np.round(g * 255).astype(np.uint8)
@@ -77,7 +78,7 @@ def checkerboard_arrays(a: np.ndarray, b: np.ndarray, tiles: int = 8, mask=None)
     n = max(1, int(tiles))
     yy, xx = np.mgrid[0:H, 0:W]
     board = ((yy * n // H) + (xx * n // W)) % 2 == 0
-    out = np.where(board, _unit_range(a, mask), _unit_range(b, mask))
+    out = np.where(board, unit_range(a, mask), unit_range(b, mask))
     if mask is not None:
         out = np.where(mask, out, 0.0)
     return out.astype(np.float32)

@@ -1,0 +1,1 @@
+"""Non-modal dialogs of the console (shown with ``show()``, never ``exec()``)."""
