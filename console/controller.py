@@ -105,7 +105,7 @@ class ConsoleController(QObject):
                            (GuidanceEvent, self.on_guidance), (AssessmentEvent, self.on_assessment),
                            (TargetViewEvent, self.on_target_view), (StoredViewEvent, self.on_stored_view),
                            (ErrorEvent, self.on_error),
-                           (XrayRegistrationProgress, win.xray_dialog.show_progress),
+                           (XrayRegistrationProgress, lambda ev: self.win.xray_dialog.show_progress(ev)),
                            (XrayRegistrationEvent, self.on_xray_registration)):
             b.on(kind, slot)
         self._unsub = [stack.engine.subscribe(b.post), stack.procedure.subscribe(b.post)]
@@ -156,9 +156,14 @@ class ConsoleController(QObject):
             self.stack.procedure.do("register_xray")
 
     def on_xray_registration(self, ev: XrayRegistrationEvent):
-        self.win.xray_dialog.show_event(ev)
+        d = self.win.xray_dialog
+        d.show_event(ev)
+        if self.state is not None:
+            d.update_allowed(self.state.allowed)
         if ev.status == "running":
-            self.win.xray_dialog.show()
+            d.show()
+        elif ev.status == "accepted":
+            d.hide()                       # done: the status bar and the live DRR show the registration
 
     def on_carm_controls(self, joints: dict):
         r = self.stack.sim.set_carm(**joints)

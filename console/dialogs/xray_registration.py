@@ -11,12 +11,13 @@ procedure action the controller forwards. GUI thread only.
 
 from __future__ import annotations
 
-from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import (QDialog, QGridLayout, QHBoxLayout, QLabel, QProgressBar, QPushButton, QVBoxLayout,
-                               QWidget)
+import numpy as np
+from PySide6.QtCore import QRect, Qt, Signal
+from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPixmap
+from PySide6.QtWidgets import (QDialog, QGridLayout, QHBoxLayout, QLabel, QProgressBar, QPushButton, QSizePolicy,
+                               QVBoxLayout, QWidget)
 
 from console.panels.banner import Banner
-from console.panels.image_panel import ImagePanel
 
 # button -> (procedure action, text, object name for the style sheet)
 BUTTONS = {"start": ("register_xray", "Register again", ""),
@@ -29,6 +30,48 @@ STATUS_TEXT = {"running": "Registering…", "done": "Result — check the overla
                "rejected": "Rejected: the registration in use is kept", "cancelled": "Cancelled",
                "failed": "Failed"}
 BUTTON_PX = 64
+LABEL_RGB = (255, 200, 60)          # the edge letters, as on the image panels
+
+
+class ReviewImage(QLabel):
+    """One review picture (uint8 grey or RGB, as displayed) scaled to fit, with its caption
+    and its edges' patient-direction letters; a plain pixmap: cheap to make and to show."""
+
+    def __init__(self, caption: str, image: np.ndarray, labels=None, parent=None):
+        super().__init__(parent)
+        self.caption, self.labels = caption, dict(labels or {})
+        a = np.ascontiguousarray(image)
+        self.image = a
+        fmt = QImage.Format.Format_RGB888 if a.ndim == 3 else QImage.Format.Format_Grayscale8
+        self._qimage = QImage(a.data, a.shape[1], a.shape[0], a.strides[0], fmt).copy()
+        self.setMinimumSize(160, 160)
+        self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
+        self.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.setStyleSheet("border: 2px solid #8a9099; border-radius: 6px;")
+
+    def resizeEvent(self, ev):
+        super().resizeEvent(ev)
+        self._paint()
+
+    def _paint(self) -> None:
+        side = max(16, min(self.width(), self.height()) - 8)
+        pm = QPixmap.fromImage(self._qimage).scaled(side, side, Qt.AspectRatioMode.KeepAspectRatio,
+                                                   Qt.TransformationMode.SmoothTransformation)
+        p = QPainter(pm)
+        p.setPen(QColor(*LABEL_RGB))
+        p.setFont(QFont("Sans", max(9, side // 22), QFont.Weight.Bold))
+        r = pm.rect().adjusted(4, 4, -4, -4)
+        for edge, flag in (("top", Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignHCenter),
+                           ("bottom", Qt.AlignmentFlag.AlignBottom | Qt.AlignmentFlag.AlignHCenter),
+                           ("left", Qt.AlignmentFlag.AlignLeft | Qt.AlignmentFlag.AlignVCenter),
+                           ("right", Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)):
+            if self.labels.get(edge):
+                p.drawText(r, flag, self.labels[edge])
+        p.setPen(QColor("#e8eaed"))
+        p.drawText(QRect(r.x(), r.y(), r.width(), r.height()), Qt.AlignmentFlag.AlignLeft | Qt.AlignmentFlag.AlignTop,
+                   self.caption)
+        p.end()
+        self.setPixmap(pm)
 
 
 class XrayRegistrationDialog(QDialog):
@@ -42,6 +85,7 @@ class XrayRegistrationDialog(QDialog):
         self.setModal(False)
         self.setWindowModality(Qt.WindowModality.NonModal)
         self.run: int | None = None
+        self.run_status: str | None = None
         self.rows: list[dict] = []
         lay = QVBoxLayout(self)
         self.status = QLabel("No registration from X-rays yet", objectName="title")
@@ -99,8 +143,8 @@ class XrayRegistrationDialog(QDialog):
             b = self.buttons[key]
             b.setEnabled(bool(ok))
             b.setToolTip("" if ok else why)
-            if key == "accept" and not ok and self.run is not None and why:
-                reasons.append(f"{text}: {why}")
+            if key == "accept" and not ok and self.run_status == "done" and why:
+                reasons.append(f"{text}: {why}")           # a refused result: why it cannot be used
         self.reason.setText("\n".join(reasons))
 
     def show_progress(self, ev) -> None:
@@ -114,7 +158,7 @@ class XrayRegistrationDialog(QDialog):
     def show_event(self, ev) -> None:
         """An ``XrayRegistrationEvent``: status, start, and (once done) the result."""
         new_run = ev.run != self.run
-        self.run = ev.run
+        self.run, self.run_status = ev.run, ev.status
         self.status.setText(f"Run {ev.run}: {STATUS_TEXT.get(ev.status, ev.status)}")
         self.start_text.setText(f"Shots {', '.join(ev.shot_ids)} · {ev.start_text}"
                                 + (f"\n{ev.message}" if ev.message else ""))
@@ -127,6 +171,7 @@ class XrayRegistrationDialog(QDialog):
                 self._clear_rows()
             return
         self.progress.setValue(1000 if ev.status in ("done", "accepted", "rejected") else self.progress.value())
+        self.stage.setText(ev.status)
         if ev.similarity is not None:
             self.similarity.setText(f"similarity {ev.similarity:.3f} · {ev.seconds:.1f} s · moved "
                                     f"{ev.moved_mm:.1f} mm from the start")
@@ -156,11 +201,7 @@ class XrayRegistrationDialog(QDialog):
             self.grid.addWidget(label, r, 0)
             row = {"label": label}
             for c, (key, caption) in enumerate(COLUMNS, start=1):
-                p = ImagePanel(f"{caption} · {rv.shot_id}")
-                p.set_compact(False, hist="never")
-                p.set_image(getattr(rv, key))
-                p.set_orientation(dict(rv.labels) if rv.labels else None)
-                p.set_state("last", f"{caption} · {(rv.view or '').upper()}")
-                self.grid.addWidget(p, r, c)
-                row[key] = p
+                w = ReviewImage(f"{caption} · {(rv.view or '').upper()}", getattr(rv, key), rv.labels)
+                self.grid.addWidget(w, r, c)
+                row[key] = w
             self.rows.append(row)

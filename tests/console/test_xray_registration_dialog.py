@@ -1,0 +1,150 @@
+"""The "Register from X-rays" dialog in the console (4 mm phantom, 128-pixel shots, a light
+search): it opens from its button without blocking anything (never modal), shows the run's
+progress and then, per shot, the X-ray, the DRR's edges and the checkerboard with the
+similarities; Accept sets the registration; a refused result's Accept stays disabled with
+the reason, and Reject keeps the registration in use."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QApplication
+
+from console.app import make_app
+from console.controller import ConsoleController
+from console.main_window import MainWindow
+from engine.config import parse_config
+from engine.ct.phantom import build_phantom, view_direction, view_target
+from engine.ct.source import LoadedCT
+from engine.stack import build_stack
+
+LIGHT = {"levels": [{"size_px": 64, "step_mm": 4.0, "optimiser": "cmaes", "sigma": 6.0, "max_evals": 400},
+                    {"size_px": 96, "step_mm": 4.0, "optimiser": "powell", "sigma": 0.5, "max_evals": 100}],
+         "check_evals": 30, "min_similarity": 0.7}
+TINY = {"levels": [{"size_px": 48, "step_mm": 6.0, "optimiser": "powell", "sigma": 0.5, "max_evals": 20}],
+        "check_evals": 4, "min_similarity": 0.999}
+
+
+@pytest.fixture(scope="module")
+def phantom4():
+    vol, plans = build_phantom(4.0)
+    return LoadedCT(vol, plans, "phantom 4 mm")
+
+
+def unregistered(cfg, tmp_path, xreg):
+    return dataclasses.replace(
+        cfg, registration=dataclasses.replace(cfg.registration, state="unknown"),
+        registration_xray=parse_config({"registration_xray": xreg}).registration_xray,
+        xray=dataclasses.replace(cfg.xray, image_px=128, calibration_error_mm=0.0),
+        drr=dataclasses.replace(cfg.drr, preview_px=64, backend="cpu"),
+        session=dataclasses.replace(cfg.session, folder=str(tmp_path / "sessions"), min_free_gb=0.0))
+
+
+class Console:
+    """The main window on a running stack (real clock), clicked as a person would."""
+
+    def __init__(self, qtbot, cfg, ct):
+        make_app()
+        self.qtbot = qtbot
+        self.win = MainWindow(cfg)
+        qtbot.addWidget(self.win)
+        self.win.resize(1600, 1000)
+        self.win.show()
+        self.win.view3d.start()
+        self.stack = build_stack(cfg, None, ct=ct)
+        self.ctl = ConsoleController(self.win, self.stack)
+        self.stack.start()
+        qtbot.waitUntil(lambda: self.ctl.state is not None, timeout=5000)
+        self.dialog = self.win.xray_dialog
+
+    def close(self):
+        self.dialog.hide()
+        self.ctl.detach()
+        self.stack.stop()
+        self.win.view3d.close_vtk()
+
+    def click(self, button):
+        assert button.isEnabled(), button.toolTip()
+        self.qtbot.mouseClick(button, Qt.MouseButton.LeftButton)
+        assert self.stack.procedure.wait_until_idle(30)
+        st = self.stack.procedure.state()
+        self.qtbot.waitUntil(lambda: self.ctl.state is not None and self.ctl.state.t >= st.t, timeout=5000)
+
+    def take_ap_and_inlet(self):
+        self.click(self.win.workflow_bar.side_buttons["left"])
+        for v in ("ap", "inlet"):
+            self.stack.sim_or.aim_carm(view_direction(v), view_target(v))
+            self.qtbot.wait(300)                   # the 200 ms pose window before the exposure
+            self.click(self.win.workflow_bar.buttons["capture"])
+            self.click(self.win.workflow_bar.buttons["accept"])
+
+    def run_to_result(self):
+        """Press "Register from X-rays"; the GUI keeps running while it computes."""
+        self.ctl.block_meter.reset()
+        self.qtbot.mouseClick(self.win.register_button, Qt.MouseButton.LeftButton)
+        self.qtbot.waitUntil(lambda: self.dialog.run is not None, timeout=5000)     # running (or done already)
+        assert self.dialog.isVisible() and not self.dialog.isModal()
+        assert QApplication.activeModalWidget() is None
+        self.qtbot.waitUntil(lambda: self.dialog.run_status not in (None, "running"), timeout=120_000)
+        self.qtbot.wait(100)
+
+
+@pytest.fixture
+def make_console(qtbot, tmp_path, cfg, phantom4):
+    made = []
+
+    def make(xreg):
+        c = Console(qtbot, unregistered(cfg, tmp_path, xreg), phantom4)
+        made.append(c)
+        return c
+    yield make
+    for c in made:
+        c.close()
+
+
+def test_the_dialog_shows_progress_then_the_overlays_and_accept_registers(make_console, qtbot):
+    c = make_console(LIGHT)
+    assert "registration: unknown" in c.win.registration_label.text()
+    qtbot.mouseClick(c.win.register_button, Qt.MouseButton.LeftButton)     # too early: it only opens
+    assert c.dialog.isVisible() and c.dialog.run is None
+    assert "accept an AP and an inlet" in c.win.register_button.toolTip()
+    assert not c.dialog.buttons["accept"].isEnabled()
+    c.dialog.hide()
+    c.take_ap_and_inlet()
+    painted = []                                                # what the GUI showed while it computed
+    show = c.dialog.show_progress
+    c.dialog.show_progress = lambda ev: (show(ev), painted.append(c.dialog.progress.value()))
+    c.run_to_result()
+    assert any(0 < v < 1000 for v in painted) and c.dialog.progress.value() == 1000
+    assert c.ctl.block_meter.max_block_s < 1.0, c.ctl.block_meter.max_block_s   # never waited for it
+    assert c.dialog.run_status == "done" and c.dialog.verdict.text().startswith("TRUSTED")
+    assert len(c.dialog.rows) == 2
+    for row in c.dialog.rows:
+        for key in ("shot", "edges", "checkerboard"):
+            assert row[key].image.shape[:2] == (128, 128) and not row[key].pixmap().isNull()
+        assert row["edges"].image.ndim == 3 and "similarity" in row["label"].text()
+    assert "similarity" in c.dialog.similarity.text()
+    c.click(c.dialog.buttons["accept"])
+    qtbot.waitUntil(lambda: "xray" in c.win.registration_label.text(), timeout=5000)
+    assert c.stack.registration.get().method == "xray"
+    assert not c.dialog.isVisible()                            # done: the window shows the registration
+    qtbot.waitUntil(lambda: c.ctl.frames > 0, timeout=10_000)  # the DRR preview runs now
+    accepted = c.ctl.state.accepted["left"]
+    assert c.ctl.shots[accepted["ap"]].T_pre_source is not None    # re-anchored: frusta in 3D
+
+
+def test_a_refused_result_cannot_be_accepted_and_reject_keeps_the_registration(make_console, qtbot):
+    c = make_console(TINY)
+    c.take_ap_and_inlet()
+    c.run_to_result()
+    assert c.dialog.run_status == "done" and c.dialog.verdict.text().startswith("REFUSED")
+    assert len(c.dialog.rows) == 2                              # shown all the same
+    accept = c.dialog.buttons["accept"]
+    assert not accept.isEnabled() and "refused" in accept.toolTip()
+    assert "cannot be used" in c.dialog.reason.text()
+    c.click(c.dialog.buttons["reject"])
+    qtbot.waitUntil(lambda: c.dialog.run_status == "rejected", timeout=5000)
+    assert not c.stack.registration.get().known and c.dialog.isVisible()
+    assert c.dialog.buttons["start"].isEnabled()               # it may be run again
+    assert np.isfinite(c.ctl.block_meter.max_block_s)
