@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from engine.autopilot.headless import HeadlessOperator, ManualClock
+from engine.autopilot.headless import XRAY_REGISTRATION_WAIT_S, HeadlessOperator, ManualClock
 from engine.autopilot.operator import AutopilotError
 
 BUTTON_ACTIONS = ("capture", "accept", "reject", "retake", "back", "next", "start_drilling", "drilling_done")
@@ -38,9 +38,20 @@ class ConsoleOperator(HeadlessOperator):
         self.screenshots: list[str] = []
 
     def _pump(self, ms: int = 5):
-        from PySide6.QtTest import QTest
+        """Process Qt events for ``ms`` milliseconds, sleeping in between without the GIL:
+        ``QTest.qWait`` holds it while it waits, which starved the worker threads (the
+        registration from X-rays took 66 s instead of 3.5 s; measured, shared 2 cores)."""
+        from PySide6.QtCore import QEvent
+        from PySide6.QtWidgets import QApplication
 
-        QTest.qWait(ms)
+        end = time.monotonic() + ms / 1000.0
+        while True:
+            QApplication.processEvents()
+            QApplication.sendPostedEvents(None, QEvent.Type.DeferredDelete)
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(0.005, left))
 
     def _widget_for(self, action: str, arg):
         bar = self.capp.win.workflow_bar
@@ -91,6 +102,16 @@ class ConsoleOperator(HeadlessOperator):
 
     def pause_real(self, seconds: float) -> None:
         self._pump(max(1, int(round(seconds * 1000))))
+
+    def wait_xray_registration(self, timeout_s: float = XRAY_REGISTRATION_WAIT_S):
+        """The headless wait, then until the dialog shows that result (its screenshot must)."""
+        ev = super().wait_xray_registration(timeout_s)
+        dialog = self.capp.win.xray_dialog
+        deadline = time.monotonic() + self.wait_s
+        while (dialog.run, dialog.run_status) != (ev.run, ev.status) and time.monotonic() < deadline:
+            self._pump()
+        self._pump(60)
+        return ev
 
     def screenshot(self, action: str, arg=None) -> None:
         from console.screenshot import save_screenshot

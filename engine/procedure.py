@@ -523,9 +523,10 @@ class Procedure:
             capture_stopped=self.session.capture_stopped, confirm=self._confirm,
             summaries=MappingProxyType(summaries), safe_diameters=MappingProxyType(safe),
             returning_to=self.guidance.returning_to,
-            prompt=prompt(wf.active, side.step if side else None, "pending" if pending else wf.view_state(),
-                          bool(side and side.drill == "drilling"), side.carm_view if side else None,
-                          can_shoot),
+            prompt=(self.xray_registration and self.xray_registration.prompt(
+                        wf.active, step, "pending" if pending else wf.view_state(), allowed))
+            or prompt(wf.active, side.step if side else None, "pending" if pending else wf.view_state(),
+                      bool(side and side.drill == "drilling"), side.carm_view if side else None, can_shoot),
             focus=focus(side.step if side else None),
             side_summary=MappingProxyType(wf.summary(wf.active)) if wf.active else None)
         self._state = st

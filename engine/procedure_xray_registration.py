@@ -55,6 +55,7 @@ import numpy as np
 
 from engine.events import ro
 from engine.geometry import GeometryError, RigidTransform
+from engine.workflow_model import VIEW_NAMES, VIEWS
 from engine.xray_registration_events import XrayRegistrationEvent, XrayRegistrationProgress
 
 log = logging.getLogger(__name__)
@@ -180,6 +181,22 @@ class XrayRegistrationLive:
         self._journal(run, "rejected" if run.result.accepted else "refused")
         self._publish(self._event(run, "rejected: the registration in use is kept"))
         return "info", "registration from X-rays rejected; the registration in use is kept"
+
+    def prompt(self, side, step, view_state, allowed: Mapping) -> Optional[str]:
+        """The header's next thing to do while registering from X-rays matters (None: the
+        workflow's own): a run going or waiting for a decision; no registration yet."""
+        status = self.run.status if self.run else None
+        if status == "running":
+            return "Registering from X-rays — its window shows the progress"
+        if status == "done":
+            return "Check the registration's overlays in its window, then Accept or Reject"
+        if side is None or self.registration.get().known:
+            return None
+        if allowed.get("register_xray", (False,))[0]:
+            return "Not registered: press Register from X-rays (AP and inlet accepted)"
+        if step in VIEWS and view_state == "hunting":
+            return f"Not registered (no DRR): find the {VIEW_NAMES[step]} view with X-rays, then Capture"
+        return None
 
     def stop(self, timeout: float = 5.0) -> bool:
         """Cancel a run and join its thread."""

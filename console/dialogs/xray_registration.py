@@ -12,7 +12,7 @@ procedure action the controller forwards. GUI thread only.
 from __future__ import annotations
 
 import numpy as np
-from PySide6.QtCore import QRect, Qt, Signal
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPixmap
 from PySide6.QtWidgets import (QDialog, QGridLayout, QHBoxLayout, QLabel, QProgressBar, QPushButton, QSizePolicy,
                                QVBoxLayout, QWidget)
@@ -34,8 +34,9 @@ LABEL_RGB = (255, 200, 60)          # the edge letters, as on the image panels
 
 
 class ReviewImage(QLabel):
-    """One review picture (uint8 grey or RGB, as displayed) scaled to fit, with its caption
-    and its edges' patient-direction letters; a plain pixmap: cheap to make and to show."""
+    """One review picture (uint8 grey or RGB, as displayed) scaled to fit, with its edges'
+    patient-direction letters (its caption is the column's header and its tooltip, never
+    drawn over the image); a plain pixmap: cheap to make and to show."""
 
     def __init__(self, caption: str, image: np.ndarray, labels=None, parent=None):
         super().__init__(parent)
@@ -45,7 +46,9 @@ class ReviewImage(QLabel):
         fmt = QImage.Format.Format_RGB888 if a.ndim == 3 else QImage.Format.Format_Grayscale8
         self._qimage = QImage(a.data, a.shape[1], a.shape[0], a.strides[0], fmt).copy()
         self.setMinimumSize(160, 160)
-        self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
+        self.setToolTip(caption)
+        # Ignored: the pixmap's size must not feed back into the layout (rows of unequal height)
+        self.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Ignored)
         self.setAlignment(Qt.AlignmentFlag.AlignCenter)
         self.setStyleSheet("border: 2px solid #8a9099; border-radius: 6px;")
 
@@ -67,9 +70,6 @@ class ReviewImage(QLabel):
                            ("right", Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)):
             if self.labels.get(edge):
                 p.drawText(r, flag, self.labels[edge])
-        p.setPen(QColor("#e8eaed"))
-        p.drawText(QRect(r.x(), r.y(), r.width(), r.height()), Qt.AlignmentFlag.AlignLeft | Qt.AlignmentFlag.AlignTop,
-                   self.caption)
         p.end()
         self.setPixmap(pm)
 
@@ -86,7 +86,8 @@ class XrayRegistrationDialog(QDialog):
         self.setWindowModality(Qt.WindowModality.NonModal)
         self.run: int | None = None
         self.run_status: str | None = None
-        self.rows: list[dict] = []
+        self.rows: list[dict] = []           # per shot: its label and pictures
+        self.header: dict = {}                # the pictures' column headers
         lay = QVBoxLayout(self)
         self.status = QLabel("No registration from X-rays yet", objectName="title")
         self.status.setStyleSheet("font-size: 24px; font-weight: 800;")
@@ -184,21 +185,27 @@ class XrayRegistrationDialog(QDialog):
             self._show_reviews(ev.reviews)
 
     def _clear_rows(self) -> None:
-        for row in self.rows:
+        for row in self.rows + [self.header]:
             for w in row.values():
                 self.grid.removeWidget(w)
                 w.deleteLater()
-        self.rows = []
+        self.rows, self.header = [], {}
 
     def _show_reviews(self, reviews) -> None:
         self._clear_rows()
-        for r, rv in enumerate(reviews):
+        for c, (key, caption) in enumerate(COLUMNS, start=1):
+            self.header[key] = h = QLabel(caption, alignment=Qt.AlignmentFlag.AlignCenter)
+            h.setStyleSheet("font-size: 16px; font-weight: 700; color: #c8ccd2;")
+            self.grid.addWidget(h, 0, c)
+            self.grid.setColumnStretch(c, 1)
+        for r, rv in enumerate(reviews, start=1):
             label = QLabel(f"<b>{(rv.view or '').upper()}</b> · shot {rv.shot_id}<br>similarity "
                            f"<b>{rv.similarity:.3f}</b><br>" + ("" if rv.disagreement_mm is None else
                                                              f"alone it moves {rv.disagreement_mm:.2f} mm"))
             label.setTextFormat(Qt.TextFormat.RichText)
             label.setStyleSheet("font-size: 18px;")
             self.grid.addWidget(label, r, 0)
+            self.grid.setRowStretch(r, 1)
             row = {"label": label}
             for c, (key, caption) in enumerate(COLUMNS, start=1):
                 w = ReviewImage(f"{caption} · {(rv.view or '').upper()}", getattr(rv, key), rv.labels)

@@ -84,6 +84,17 @@ class Operator(Protocol):
         reached or not), or None. Optional: a script run on an operator without it hunts
         the views unguided."""
 
+    def registered(self) -> bool:
+        """Whether the CT is registered to the patient marker now. Optional: without it the
+        script takes the CT as registered."""
+
+    def xray_registration(self):
+        """The "Register from X-rays" run on screen (its last ``XrayRegistrationEvent``) or None."""
+
+    def wait_xray_registration(self, timeout_s: float = 300.0):
+        """Wait in real time (the clock stands still) until the run started last has ended;
+        its event. Only needed with ``registration.state: unknown``."""
+
     def shot(self, shot_id: str):
         """The ShotEvent of a recorded shot (image, K, T_P_source, T_pre_source, ...), or None."""
 

@@ -72,6 +72,9 @@ def register_from_xrays(script, side: str) -> dict:
     op, cfg = script.op, script.op.stack.cfg
     script.press("register_xray")
     ev = op.wait_xray_registration()
+    snap = getattr(op, "screenshot", None)
+    if snap is not None:                                     # the console's: the result before the decision
+        snap("xray_registration_result")
     op.elapse(float(ev.seconds or 0.0))                      # the surgeon waited while it computed
     for _ in ev.reviews:
         op.elapse(script.d.draw(script.rng, "look"))         # ... and studies each shot's overlay

@@ -13,6 +13,7 @@ from PySide6.QtWidgets import QApplication
 
 from console.app import make_app
 from console.controller import ConsoleController
+from console.dialogs.xray_registration import COLUMNS
 from console.main_window import MainWindow
 from engine.config import parse_config
 from engine.ct.phantom import build_phantom, view_direction, view_target
@@ -124,6 +125,11 @@ def test_the_dialog_shows_progress_then_the_overlays_and_accept_registers(make_c
         for key in ("shot", "edges", "checkerboard"):
             assert row[key].image.shape[:2] == (128, 128) and not row[key].pixmap().isNull()
         assert row["edges"].image.ndim == 3 and "similarity" in row["label"].text()
+    qtbot.wait(50)                                              # laid out: every picture the same size
+    sizes = {(row[k].pixmap().width(), row[k].pixmap().height()) for row in c.dialog.rows
+             for k in ("shot", "edges", "checkerboard")}
+    assert len(sizes) == 1 and min(sizes.pop()) >= 150, sizes
+    assert [c.dialog.header[k].text() for k in ("shot", "edges", "checkerboard")] == [t for _, t in COLUMNS]
     assert "similarity" in c.dialog.similarity.text()
     c.click(c.dialog.buttons["accept"])
     qtbot.waitUntil(lambda: "xray" in c.win.registration_label.text(), timeout=5000)
@@ -148,3 +154,22 @@ def test_a_refused_result_cannot_be_accepted_and_reject_keeps_the_registration(m
     assert not c.stack.registration.get().known and c.dialog.isVisible()
     assert c.dialog.buttons["start"].isEnabled()               # it may be run again
     assert np.isfinite(c.ctl.block_meter.max_block_s)
+
+
+def test_review_pictures_of_display_size_share_the_rows_equally(qtbot):
+    """384-pixel reviews (the demo's): a pixmap's size must not feed back into the layout
+    (it made the first row three times the second, measured on an autopilot screenshot)."""
+    from console.dialogs.xray_registration import XrayRegistrationDialog
+    from engine.xray_registration_events import XrayShotReview
+
+    grey = np.full((384, 384), 128, np.uint8)
+    reviews = [XrayShotReview(f"00001{i}", v, 0.95, 0.1, grey, np.dstack([grey] * 3), grey, {"top": "S"})
+               for i, v in enumerate(("ap", "inlet"))]
+    d = XrayRegistrationDialog()
+    qtbot.addWidget(d)
+    d.show()
+    d._show_reviews(reviews)
+    for _ in range(3):                                          # re-laid out after each repaint
+        qtbot.wait(30)
+    sides = {row[k].pixmap().height() for row in d.rows for k in ("shot", "edges", "checkerboard")}
+    assert len(sides) == 1 and sides.pop() >= 250, sides

@@ -78,7 +78,8 @@ class Running:
         return self.op.state().allowed[action]
 
     def take_ap_and_inlet(self):
-        self.op.act("select_side", "left")
+        if self.op.state().side != "left":
+            self.op.act("select_side", "left")
         for v in ("ap", "inlet"):
             self.stack.sim_or.aim_carm(view_direction(v), view_target(v))
             self.op.elapse(1.0)
@@ -96,13 +97,17 @@ def test_cancel_reject_accept_each_journaled_the_accepted_one_in_use(cfg, tmp_pa
         ok, why = r.allowed("register_xray")
         assert not ok and "accept an AP and an inlet" in why
         assert not r.allowed("accept_xray_registration")[0]
+        r.op.act("select_side", "left")
+        assert r.op.state().prompt.startswith("Not registered (no DRR): find the AP view with X-rays")
         r.take_ap_and_inlet()
         assert r.allowed("register_xray") == (True, "")
+        assert "press Register from X-rays" in r.op.state().prompt
         ap, inlet = (r.op.state().accepted["left"][v] for v in ("ap", "inlet"))
 
         # cancelled: within one evaluation, nothing set, journaled
         r.op.act("register_xray")
         assert r.op.xray_registration().status == "running"
+        assert r.op.state().prompt.startswith("Registering from X-rays")
         assert any(t.name == "xray-registration" for t in threading.enumerate())   # its own thread
         r.op.act("cancel_xray_registration")
         ev = r.op.wait_xray_registration(30.0)
