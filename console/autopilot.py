@@ -59,8 +59,9 @@ class ConsoleOperator(HeadlessOperator):
             return bar.buttons[action]
         if action == "select_side":
             return bar.side_buttons[arg]
-        if action == "register_xray":                # opens the dialog and starts the run
-            return self.capp.win.register_button
+        if action == "register_xray":                # opens the dialog and starts the run (hidden: the menu's)
+            b = self.capp.win.register_button
+            return b if b.isVisible() else None
         if action in XRAY_DIALOG_BUTTONS:
             return self.capp.win.xray_dialog.buttons[XRAY_DIALOG_BUTTONS[action]]
         if action == "confirm":                      # the question's answer button, in the window
@@ -174,7 +175,7 @@ def run_console_autopilot(args) -> int:
     try:
         op.elapse(1.0)
         op.screenshot("start")
-        error, log = run_script(op, ct.plans, sides, args.seed)
+        error, log = run_script(op, capp.stack.plans.as_dicts(), sides, args.seed)   # the plans in use
         op.screenshot("end")
     finally:
         op.close()

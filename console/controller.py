@@ -19,6 +19,7 @@ import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
 from console.bridge import EngineBridge
+from console.dialogs.planning_link import PLAN_EVENTS, PlanningLink
 from console.main_window import SHOT_VIEWS, MainWindow
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
 from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent, ProcedureState,
@@ -87,6 +88,7 @@ class ConsoleController(QObject):
         self.side_mismatch: str | None = None
         self.overlays: OverlayEvent | None = None
         self.frames = 0
+        self.registered = bool(stack.registration.get().known)     # RegistrationEvent keeps it
         self._fps_t0, self._fps_n, self.fps = time.perf_counter(), 0, 0.0
         self._last_3d = self._last_tool_3d = 0.0
         self._drawn_tool = None
@@ -108,14 +110,19 @@ class ConsoleController(QObject):
                            (XrayRegistrationProgress, lambda ev: self.win.xray_dialog.show_progress(ev)),
                            (XrayRegistrationEvent, self.on_xray_registration)):
             b.on(kind, slot)
+        self.planning = PlanningLink(win, stack.procedure, stack.session.folder)    # File > Plan…
+        for kind in PLAN_EVENTS:
+            b.on(kind, self.planning.on_event)
         self._unsub = [stack.engine.subscribe(b.post), stack.procedure.subscribe(b.post)]
         self._links = []          # window signals -> this controller: cut on detach (a new stack, a new controller)
         self._link(win.workflow_bar.action, self.on_action)
+        self._link(win.plan_requested, lambda: self.planning.open(self.state.side if self.state else None))
         self._link(win.workflow_bar.side_selected, lambda s: self.stack.procedure.do("select_side", s))
         self._link(win.confirm_bar.answered,
                    lambda rid, answer: self.stack.procedure.do("confirm", {"id": rid, "answer": answer}))
         self._link(win.register_xray_requested, self.open_xray_registration)
         self._link(win.xray_dialog.action, self.stack.procedure.do)
+        self._show_register_button()
         for key, button in win.return_buttons.items():
             self._link(button.clicked, lambda _=False, k=key: self.stack.procedure.do("return_to", None if k == "end" else k))
         self.target_view: TargetViewEvent | None = None
@@ -141,6 +148,7 @@ class ConsoleController(QObject):
         for signal, slot in self._links:
             signal.disconnect(slot)
         self._links = []
+        self.planning.detach()
         self.block_meter._timer.stop()
 
     # -- operator actions ---------------------------------------------------------------
@@ -164,6 +172,14 @@ class ConsoleController(QObject):
             d.show()
         elif ev.status == "accepted":
             d.hide()                       # done: the status bar and the live DRR show the registration
+        self._show_register_button()
+
+    def _show_register_button(self):
+        """The left column's "Register from X-rays" while it is the way on: the CT not
+        registered, or a run going or waiting for a decision; else File menu / Ctrl+R only
+        (on a 1280 x 800 screen the button would push the C-arm guidance out of view)."""
+        pending = self.win.xray_dialog.run_status in ("running", "done")
+        self.win.register_button.setVisible(not self.registered or pending)
 
     def on_carm_controls(self, joints: dict):
         r = self.stack.sim.set_carm(**joints)
@@ -211,6 +227,8 @@ class ConsoleController(QObject):
             sid = accepted.get(key)
             if sid != self.shown[key]:
                 self._show_shot(key, sid)
+            elif sid is not None:                 # the same shot, another side: its caption follows
+                self.win.shot_panels[key].set_state("accepted", self._accepted_caption(key, sid))
         p = self.win.pending_panel
         last = [e for e in self.shots.values() if e.side == st.side]
         if st.pending and st.pending in self.shots:
@@ -316,12 +334,20 @@ class ConsoleController(QObject):
             self.win.view3d.clear_shot(key)
             return
         self._put_image(p, ev)
-        p.set_state("accepted", f"ACCEPTED {name} · {(self.state.side or '').upper()}".rstrip(" ·"))
+        p.set_state("accepted", self._accepted_caption(key, sid))
         p.info.setText(f"shot {ev.shot_id}")
         p.set_banner(None if ev.overlay_ok else "Flagged shot: no overlay (" + "; ".join(ev.reasons) + ")", "warn")
         if ev.frustum is not None:
             self.win.view3d.set_shot(key, ev.frustum, ev.display)
             self.win.view3d.request_render()
+
+    def _accepted_caption(self, key: str, sid: str) -> str:
+        """"ACCEPTED AP · LEFT", or "· BOTH SIDES" for a view accepted for both (the AP and
+        inlet are shared: the right side shows the left's shot, never labelled LEFT there)."""
+        name = dict(SHOT_VIEWS)[key].upper()
+        sides = [s for s, acc in self.state.accepted.items() if acc.get(key) == sid]
+        where = "BOTH SIDES" if len(sides) > 1 else (self.state.side or "").upper()
+        return f"ACCEPTED {name} · {where}".rstrip(" ·")
 
     @staticmethod
     def _put_image(panel, ev: ShotEvent):
@@ -414,6 +440,8 @@ class ConsoleController(QObject):
         elif self.win.banner.text() == UNREGISTERED:
             self.win.show_banner(None)
         self.win.registration_label.setText(f"registration: {ev.method}" if ev.known else "registration: unknown")
+        self.registered = ev.known
+        self._show_register_button()
 
     def on_message(self, ev: MessageEvent):
         self.win.status_text.setText(ev.text)

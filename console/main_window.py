@@ -14,7 +14,7 @@ from __future__ import annotations
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QHBoxLayout, QLabel, QMainWindow, QProgressBar, QPushButton,
-                               QScrollArea, QSizePolicy, QVBoxLayout, QWidget)
+                               QGridLayout, QScrollArea, QSizePolicy, QVBoxLayout, QWidget)
 
 from console.dialogs.xray_registration import XrayRegistrationDialog
 from console.panels.banner import Banner
@@ -42,6 +42,8 @@ class MainWindow(QMainWindow):
     open_session_requested = Signal()
     export_requested = Signal()
     register_xray_requested = Signal()
+    setup_requested = Signal()            # File > Set-up…: the set-up wizards (console.dialogs.setup_wizard)
+    plan_requested = Signal()             # File > Plan…: the planning dialog (console.dialogs.planning)
 
     def __init__(self, cfg: Config, demo: bool = True):
         super().__init__()
@@ -72,20 +74,22 @@ class MainWindow(QMainWindow):
         self.summary.setTextFormat(Qt.TextFormat.RichText)
         self.summary.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         lv.addWidget(self.workflow_bar)
-        returns = QHBoxLayout()
+        returns = QGridLayout()                # two by two: "↩ Teardrop" fits a 380-px column
+        returns.setSpacing(4)
         self.return_buttons = {}
-        for key, name in SHOT_VIEWS + (("end", "Live"),):
+        for i, (key, name) in enumerate(SHOT_VIEWS + (("end", "Live"),)):
             b = QPushButton(f"↩ {name}" if key != "end" else "End return")
             b.setToolTip(f"Return the C-arm to the accepted {name} view (no exposure)" if key != "end"
                          else "Stop guiding back to a stored view")
             b.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
-            returns.addWidget(b)
+            returns.addWidget(b, i // 2, i % 2)
             self.return_buttons[key] = b
         lv.addLayout(returns)
         self.register_button = QPushButton("Register from X-rays")
         self.register_button.setToolTip("2D/3D registration of the CT from the accepted AP and inlet shots "
                                         "(a window shows it; nothing is used until you accept)")
         self.register_button.clicked.connect(self.register_xray_requested.emit)
+        self.register_button.setVisible(False)       # shown while it is the way on (the controller)
         lv.addWidget(self.register_button)
         self.xray_dialog = XrayRegistrationDialog(self)        # non-modal; opened by the button or menu
         self.guidance = GuidancePanel()
@@ -171,9 +175,12 @@ class MainWindow(QMainWindow):
         self.ui_scale = scale
         self.header.set_scale(scale)
         self.workflow_bar.set_scale(scale)
+        # a short screen (1280 × 800): the step list shows the current step only (the header
+        # names it too) so that the guidance and the predicted screw stay above the fold
+        self.workflow_bar.set_compact_steps(scale < 0.85)
         for p in (self.drr_panel, self.pending_panel, *self.shot_panels.values()):
             p.set_scale(scale)
-        self.left.setFixedWidth(int(round(380 * scale)))
+        self.left.setFixedWidth(int(round(380 * scale)) + 24)      # + the scroll bar: nothing clipped
         self.summary.setStyleSheet(f"font-size: {int(round(20 * scale))}px; color: #e8eaed;")
         self.guidance.set_scale(scale)
         self.assessment.set_scale(scale)
@@ -201,6 +208,8 @@ class MainWindow(QMainWindow):
         for w in (self.render_label, self.latency_label, self.backend_label, self.clock_label,
                   self.registration_label):
             sb.addWidget(w)
+        # the free message takes what is left (cut short, never squeezing the read-outs)
+        self.status_text.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         sb.addWidget(self.status_text, 1)
         self.progress = QProgressBar()
         self.progress.setRange(0, 100)
@@ -213,12 +222,17 @@ class MainWindow(QMainWindow):
         for text, key, sig in (("Open CT…", "Ctrl+O", self.open_ct_requested),
                                ("Open / resume session…", "Ctrl+Shift+O", self.open_session_requested),
                                ("Export report…", "Ctrl+E", self.export_requested),
+                               ("Plan…", "Ctrl+P", self.plan_requested),
                                ("Register from X-rays…", "Ctrl+R", self.register_xray_requested)):
             a = QAction(text, self)
             a.setShortcut(QKeySequence(key))
             a.triggered.connect(sig.emit)
             m.addAction(a)
         m.addSeparator()
+        setup = QAction("Set-up: C-arm, cannula, registration…", self)
+        setup.setShortcut(QKeySequence("Ctrl+Shift+S"))
+        setup.triggered.connect(self.setup_requested.emit)
+        m.addAction(setup)
         keys = QAction("Keyboard shortcuts", self)
         keys.triggered.connect(lambda: self.status_text.setText(SHORTCUTS))
         m.addAction(keys)

@@ -11,7 +11,9 @@ allowed, which shots are in view, the side check, the questions to answer before
 capture (:class:`ConfirmRequest`: never a modal dialog), each shot's checks, the view
 guidance and "Return to" (``engine.procedure_guidance``), the live safe-diameter assessment in
 the drill step and the predicted / achieved trajectories journaled at Start drilling /
-Drilling done (``engine.procedure_assessment``), "Register from X-rays" on a worker of its own
+Drilling done (``engine.procedure_assessment``), the plans (``plans``, their owner: each change
+journaled and handed to guidance and the side check; loading, picking and the automatic plan
+run on ``engine.procedure_planning``'s worker), "Register from X-rays" on a worker of its own
 with the surgeon's accept or reject (``engine.procedure_xray_registration``).
 An exposure is never refused: a capture always ends as a recorded shot (or, when the disk
 fails, as an error that stops capture with nothing already written lost).
@@ -35,11 +37,13 @@ from engine.events import ErrorEvent, ro
 from engine.geometry import RigidTransform
 from engine.guidance import view_centres
 from engine.procedure_guidance import GuidanceLive
-from engine.presentation import present
+from engine.presentation import present, reanchored
 from engine.procedure_prompt import focus, prompt
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
                                      ShotEvent)
-from engine.procedure_live import LiveView
+from engine.procedure_live import LiveView, midline_x
+from engine.plan_state import CurrentPlans, PlanInfo
+from engine.procedure_planning import ACTIONS as PLAN_ACTIONS, PlanningService
 from engine.procedure_xray_registration import ACTIONS as XRAY_ACTIONS, ENDED as XRAY_ENDED, XrayRegistrationLive
 from engine.registration_state import CurrentRegistration, RegistrationInfo
 from engine.workflow_model import WorkflowError
@@ -61,13 +65,15 @@ class Procedure:
     ``midline``: the patient's midline (CT LPS x, mm) for the side check; ``ct`` the
     session's ``LoadedCT`` (its plans and volume: guidance to the standard views and the
     live assessment; None: neither) and ``ct_hash`` its ``content_hash()`` if known;
-    ``target_renderer(T_pre_source) -> uint8`` the target view's DRR (None: none).
+    ``target_renderer(T_pre_source) -> uint8`` the target view's DRR (None: none);
+    ``plans`` the plans' owner (default: the CT's, or the resumed session's last).
     """
 
     def __init__(self, cfg: Config, session, xray_source, states, *,
                  registration: Optional[CurrentRegistration] = None, midline: float = 0.0,
                  clock: Callable[[], float] = time.monotonic, poll_s: float = 0.05, ct=None,
-                 ct_hash: Optional[str] = None, target_renderer: Optional[Callable] = None):
+                 ct_hash: Optional[str] = None, target_renderer: Optional[Callable] = None,
+                 plans: Optional[CurrentPlans] = None):
         self.cfg = cfg
         self.session = session
         self.xray = xray_source
@@ -92,12 +98,18 @@ class Procedure:
                                                                   clock=clock)
         if self.assessment is not None:
             self.live.verdict_source = self.assessment.latest
-        centres = {} if ct is None else view_centres(ct.plans, ct.volume.center_lps(), cfg.ct.path == "phantom")
-        self.guidance = GuidanceLive(cfg, self._publish, self.registration, ct.plans if ct else None, centres,
-                                     target_renderer, clock)
+        self.ct = ct
+        self.plans = plans or CurrentPlans.from_loaded(ct, session, clock)
+        self.guidance = GuidanceLive(cfg, self._publish, self.registration, self.plans.as_dicts(),
+                                     self._view_centres(), target_renderer, clock)
+        if self.assessment is not None:
+            self.assessment.plan_source = self.plans.get
+        self.planning = PlanningService(ct, self.plans, self._publish, self.assessment.assessor if self.assessment
+                                        else (lambda timeout: None), clock)
+        self._unsub_plans = self.plans.subscribe(lambda info: self.do("_plan", info))
         self.shots: dict[str, ShotEvent] = {}
-        self.xray_registration = None if ct is None else XrayRegistrationLive(
-            cfg, ct, self.registration, session, self._publish, lambda n: self.do(XRAY_ENDED, n), clock=clock)
+        self.xray_registration = XrayRegistrationLive(cfg, ct, self.registration, session, self._publish,
+                                                      lambda n: self.do(XRAY_ENDED, n), self.plans.as_dicts, clock)
         self._unsub_reg = self.registration.subscribe(lambda info: self.do("_registration", info))
 
     # -- plumbing -----------------------------------------------------------------------
@@ -132,11 +144,14 @@ class Procedure:
         if self.assessment is not None:
             self.assessment.start()          # builds (or loads) the distance map on its own thread
         self.guidance.start()
+        self.planning.start()
         self._republish_recorded()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="procedure", daemon=True)
         self._thread.start()
         self.do("_registration", self.registration.get())
+        for problem in self.plans.problems:
+            self._publish(MessageEvent(self.clock(), "warn", problem))
         self.do("_state")
 
     def stop(self, timeout: float = 2.0) -> bool:
@@ -149,8 +164,7 @@ class Procedure:
         self._thread = None
         self.xray.stop()
         ok = self.guidance.stop() and ok
-        if self.xray_registration is not None:
-            ok = self.xray_registration.stop() and ok
+        ok = all([self.xray_registration.stop(), self.planning.stop()]) and ok     # both stopped, always
         if self.assessment is not None:
             ok = self.assessment.stop() and ok
         return ok
@@ -160,7 +174,10 @@ class Procedure:
         ``confirm`` with ``{"id", "answer"}``; ``return_to`` with a view ("ap", "inlet",
         "teardrop": guide back to the side's accepted shot of it) or None (end the return);
         ``carm_reference`` with the C-arm's joint readings now ({"orbital": deg, ...}: its
-        base frame for guidance). Any thread."""
+        base frame for guidance); ``plan_load`` {"side", "path"}, ``plan_pick`` {"side",
+        "point", "slice", "u", "v", "slices_id"}, ``plan_auto`` side, ``plan_set`` {"side",
+        "entry", "target"}, ``plan_slices`` {"side"[, "watch"]} (``engine.procedure_planning``);
+        ``export_plans`` a folder (None: the session's). Any thread."""
         with self._lock:
             self._busy += 1
         self._q.put((action, arg))
@@ -219,8 +236,15 @@ class Procedure:
             self._carm_reference(arg)
         elif action == "_calibration":
             self._use_calibration(arg)
-        elif action in XRAY_ACTIONS:
-            self._xray_registration(action, arg)
+        elif action in XRAY_ACTIONS:                  # its own worker; it says what it did
+            self.xray_registration.do_now(action, arg, self.session.workflow, self.shots)
+            self._publish_state()
+        elif action == "_plan":
+            self._on_plan(arg)
+        elif action in PLAN_ACTIONS:
+            self.planning.do(action, arg)          # its own worker: an exposure never waits for a plan
+        elif action == "export_plans":
+            self._export_plans(arg)
         else:
             try:
                 side = self.session.workflow.active
@@ -241,19 +265,6 @@ class Procedure:
                                       self.shots)
         if why:
             self._publish(MessageEvent(self.clock(), "warn", why))
-        self._publish_state()
-
-    def _xray_registration(self, action: str, arg) -> None:
-        """Register from X-rays: start, cancel, accept, reject (``procedure_xray_registration``)."""
-        wf = self.session.workflow
-        side = wf.side()
-        if self.xray_registration is None:
-            said = ("warn", "no CT: nothing to register")
-        else:
-            said = self.xray_registration.do(action, arg, wf.active, {s: wf.sides[s].accepted for s in wf.sides},
-                                             self.shots, bool(side and side.drill == "drilling"))
-        if said:
-            self._publish(MessageEvent(self.clock(), *said))
         self._publish_state()
 
     def _carm_reference(self, joints) -> None:
@@ -287,27 +298,41 @@ class Procedure:
         T = info.T_P_Pre.matrix if info.T_P_Pre is not None else None
         if info.version > 0:
             self.session.note_registration(T, info.method, json_safe(dict(info.details)))
-            self._reanchor_shots(info)
+            self.shots.update(moved := reanchored(self.shots, info.T_P_Pre if info.known else None,
+                                                  self.cfg.display, self.cfg.carm.sdd_mm))
+            for ev in moved.values():              # the shots' poses in the CT, labels, frusta follow
+                self._publish(ev)
             self.guidance.registration_changed()
         inv = info.T_P_Pre.inverse().matrix if info.T_P_Pre is not None else None
         self._publish(RegistrationEvent(self.clock(), info.known, ro(T), info.method, info.details, ro(inv)))
         if not info.known and info.details.get("error"):
             self._publish(MessageEvent(self.clock(), "error", f"not registered: {info.details['error']}"))
 
-    def _reanchor_shots(self, info: RegistrationInfo) -> None:
-        """A new registration: each anchored shot's pose in the CT, edge labels and frustum
-        follow it (republished with ``refreshed``: not a new exposure)."""
-        import dataclasses
+    def _view_centres(self) -> dict:
+        ct = self.ct
+        return {} if ct is None else view_centres(self.plans.as_dicts(), ct.volume.center_lps(),
+                                                  self.cfg.ct.path == "phantom")
 
-        for sid, ev in list(self.shots.items()):
-            if ev.T_P_source is None:
-                continue
-            T_pre = info.T_P_Pre.inverse() @ RigidTransform(ev.T_P_source) if info.known else None
-            p = present(ev.display, T_pre, ev.K, self.cfg.display, self.cfg.carm.sdd_mm)
-            self.shots[sid] = new = dataclasses.replace(
-                ev, T_pre_source=ro(T_pre.matrix) if T_pre is not None else None, shown=p.shown, labels=p.labels,
-                frustum=p.frustum, refreshed=True)
-            self._publish(new)
+    def _on_plan(self, info: PlanInfo) -> None:
+        """A plan set while running: journaled; guidance and the side check use it from now on."""
+        from engine.session import SessionWriteError
+
+        try:
+            self.session.note_plan(info.record())
+        except SessionWriteError as exc:
+            self._publish(MessageEvent(self.clock(), "error", f"the {info.side} plan was not journaled: {exc}"))
+        if self.ct is not None:
+            self.live.midline = midline_x(self.ct, self.plans.as_dicts())
+        self.guidance.set_plans(self.plans.as_dicts(), self._view_centres())
+        self._publish_state()
+
+    def _export_plans(self, folder) -> None:
+        """The plans and the achieved trajectories as Slicer line markups (``engine.plan_export``)."""
+        from engine.plan_export import export_session
+
+        for ev in export_session(folder or self.session.folder, self.plans.snapshot(), self.session,
+                                 self.cfg.assessment.planned_screw_length_mm, self.clock()):
+            self._publish(ev)
 
     def _use_calibration(self, arg: dict) -> None:
         """A calibration now in use (``Stack.apply_calibration``): shot poses and overlays use
@@ -507,9 +532,7 @@ class Procedure:
             self.assessment.set_active(wf.active if step == "drill" else None)
         self.guidance.update(wf.active, step, accepted, self.shots)
         allowed.update(self.guidance.allowed(wf.active, accepted, self.shots))
-        if self.xray_registration is not None:
-            allowed.update(self.xray_registration.allowed(wf.active, {s: wf.sides[s].accepted for s in wf.sides},
-                                                          self.shots, bool(side and side.drill == "drilling")))
+        allowed.update(self.xray_registration.allowed_now(wf, self.shots))
         summaries = {s: MappingProxyType(wf.summary(s)) for s in wf.sides if wf.sides[s].step == "done"}
         can_shoot = getattr(self.xray, "can_shoot", False)
         safe = {s: MappingProxyType({"predicted": self.session.predicted_assessments.get(s),
@@ -523,8 +546,7 @@ class Procedure:
             capture_stopped=self.session.capture_stopped, confirm=self._confirm,
             summaries=MappingProxyType(summaries), safe_diameters=MappingProxyType(safe),
             returning_to=self.guidance.returning_to,
-            prompt=(self.xray_registration and self.xray_registration.prompt(
-                        wf.active, step, "pending" if pending else wf.view_state(), allowed))
+            prompt=self.xray_registration.prompt(wf.active, step, "pending" if pending else wf.view_state(), allowed)
             or prompt(wf.active, side.step if side else None, "pending" if pending else wf.view_state(),
                       bool(side and side.drill == "drilling"), side.carm_view if side else None, can_shoot),
             focus=focus(side.step if side else None),

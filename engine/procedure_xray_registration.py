@@ -3,7 +3,8 @@ worker of its own; the surgeon's accept or reject.
 
 **When** (``ProcedureState.allowed["register_xray"]``): once an AP and an inlet shot are
 accepted (either side: they are bilateral), or else any two accepted shots whose beams are
-at least ``MIN_SPREAD_DEG`` apart; every shot used anchored (``T_P_source``) and unflagged
+at least ``MIN_SPREAD_DEG`` apart (``engine.xray_registration_start.choose_shots``); every
+shot used anchored (``T_P_source``) and unflagged
 (``overlay_ok``: no marker moved or went stale at the exposure); hunting shots only (a
 verification shot holds the K-wire, which the CT lacks); never while drilling (the
 overlays must not change under the drill), while a run is going or while its result waits
@@ -47,7 +48,6 @@ import dataclasses
 import logging
 import threading
 import time
-from itertools import combinations
 from types import MappingProxyType
 from typing import Callable, Mapping, Optional
 
@@ -57,44 +57,13 @@ from engine.events import ro
 from engine.geometry import GeometryError, RigidTransform
 from engine.workflow_model import VIEW_NAMES, VIEWS
 from engine.xray_registration_events import XrayRegistrationEvent, XrayRegistrationProgress
+from engine.xray_registration_start import choose_shots
 
 log = logging.getLogger(__name__)
 
 ACTIONS = ("register_xray", "cancel_xray_registration", "accept_xray_registration", "reject_xray_registration",
            "_xray_registration_ended")
-MIN_SPREAD_DEG = 20.0
 ENDED = "_xray_registration_ended"
-
-
-def beam_angle_deg(a, b) -> float:
-    """Angle (degrees) between the principal rays of two ``ShotEvent``s' ``T_P_source``."""
-    za, zb = np.asarray(a.T_P_source)[:3, 2], np.asarray(b.T_P_source)[:3, 2]
-    return float(np.degrees(np.arccos(np.clip(za @ zb / (np.linalg.norm(za) * np.linalg.norm(zb)), -1.0, 1.0))))
-
-
-def choose_shots(side: Optional[str], accepted: Mapping[str, Mapping[str, str]], shots: Mapping) -> tuple[list, str]:
-    """``(ShotEvents to register with, "")`` or ``([], why not)`` (module doc: "When")."""
-    order = ([side] if side in accepted else []) + [s for s in accepted if s != side]
-    views: dict[str, list] = {}
-    for s in order:
-        for view, sid in accepted[s].items():
-            ev = shots.get(sid)
-            if ev is not None and ev.purpose == "hunting" and all(ev is not e for e in views.get(view, [])):
-                views.setdefault(view, []).append(ev)
-    usable = {v: [e for e in evs if e.T_P_source is not None and e.overlay_ok] for v, evs in views.items()}
-    if usable.get("ap") and usable.get("inlet"):
-        return [usable["ap"][0], usable["inlet"][0]], ""
-    pool = [e for evs in usable.values() for e in evs]
-    pairs = sorted(((beam_angle_deg(a, b), a, b) for a, b in combinations(pool, 2)), key=lambda p: -p[0])
-    if pairs and pairs[0][0] >= MIN_SPREAD_DEG:
-        return [pairs[0][1], pairs[0][2]], ""
-    flagged = [f"{v} {e.shot_id}" for v, evs in views.items() for e in evs if e.T_P_source is None or not e.overlay_ok]
-    why = "accept an AP and an inlet shot first (or two shots >= 20° apart)"
-    if pairs:
-        why += f"; the accepted shots span only {pairs[0][0]:.0f}°"
-    if flagged:
-        why += f"; flagged or not anchored (retake them): {', '.join(flagged)}"
-    return [], why
 
 
 @dataclasses.dataclass
@@ -114,25 +83,40 @@ class Run:
 
 class XrayRegistrationLive:
     """``cfg`` (registration_xray, threads, drr, display, carm, guidance), ``ct`` the
-    session's LoadedCT (volume, plans), ``registration`` its owner, ``session`` (journal:
-    procedure thread only), ``publish``, ``ended(run)`` (called on the worker when a run
-    ends: the procedure queues ``_xray_registration_ended``)."""
+    session's LoadedCT (its volume; None: nothing to register, every action refused),
+    ``registration`` its owner, ``session`` (journal: procedure thread only), ``publish``,
+    ``ended(run)`` (called on the worker when a run ends: the procedure queues
+    ``_xray_registration_ended``), ``plans()`` the plans in use (side -> entry, target; the
+    coarse start's view centres on a CT other than the phantom; default: the CT's)."""
 
-    def __init__(self, cfg, ct, registration, session, publish: Callable, ended: Callable[[int], None], *,
-                 clock: Callable[[], float] = time.monotonic,
+    def __init__(self, cfg, ct, registration, session, publish: Callable, ended: Callable[[int], None],
+                 plans: Optional[Callable[[], Mapping]] = None, clock: Callable[[], float] = time.monotonic, *,
                  compute_clock: Callable[[], float] = time.monotonic):
-        from engine.guidance import view_centres
-
         self.cfg, self.ct, self.registration, self.session = cfg, ct, registration, session
         self._publish, self._ended, self.clock, self.compute_clock = publish, ended, clock, compute_clock
-        self.centres = view_centres(ct.plans, ct.volume.center_lps(), cfg.ct.path == "phantom")
+        self.plans = plans or (lambda: ct.plans)
         self._runs = 0
         self.run: Optional[Run] = None
         self._thread: Optional[threading.Thread] = None
 
     # -- the procedure thread -----------------------------------------------------------
+    def allowed_now(self, wf, shots: Mapping) -> dict:
+        """``allowed`` in the workflow ``wf`` (``engine.workflow_model.Workflow``) as it is now."""
+        return self.allowed(*_context(wf, shots))
+
+    def do_now(self, action: str, arg, wf, shots: Mapping) -> Optional[tuple]:
+        """``do`` in the workflow ``wf`` as it is now; its message is published too."""
+        said = self.do(action, arg, *_context(wf, shots))
+        if said:
+            from engine.procedure_events import MessageEvent
+
+            self._publish(MessageEvent(self.clock(), *said))
+        return said
+
     def allowed(self, side, accepted: Mapping, shots: Mapping, drilling: bool) -> dict:
         """action -> (ok, reason) for the four actions (module doc)."""
+        if self.ct is None:
+            return {a: (False, "no CT loaded: nothing to register") for a in ACTIONS if a != ENDED}
         run = self.run
         status = run.status if run else None
         if status == "running":
@@ -186,6 +170,8 @@ class XrayRegistrationLive:
         """The header's next thing to do while registering from X-rays matters (None: the
         workflow's own): a run going or waiting for a decision; no registration yet."""
         status = self.run.status if self.run else None
+        if self.ct is None:
+            return None
         if status == "running":
             return "Registering from X-rays — its window shows the progress"
         if status == "done":
@@ -209,9 +195,12 @@ class XrayRegistrationLive:
         return not t.is_alive()
 
     def _start(self, chosen: list) -> tuple:
+        from engine.guidance import view_centres
         from engine.xray_registration_start import best_start, view_rays
 
-        rays = view_rays(chosen, self.ct.plans, self.centres, self.cfg.guidance)
+        plans = self.plans()
+        centres = view_centres(plans, self.ct.volume.center_lps(), self.cfg.ct.path == "phantom")
+        rays = view_rays(chosen, plans, centres, self.cfg.guidance)
         try:
             start = best_start(self.registration.get(), getattr(self.session, "registrations", []), rays,
                                self.cfg.carm.source_to_isocenter_mm)
@@ -317,6 +306,12 @@ class XrayRegistrationLive:
         from engine.procedure_events import MessageEvent
 
         self._publish(MessageEvent(self.clock(), "error", text))
+
+
+def _context(wf, shots: Mapping) -> tuple:
+    """(active side, side -> view -> accepted shot id, shots, drilling) of a workflow now."""
+    side = wf.side()
+    return wf.active, {s: wf.sides[s].accepted for s in wf.sides}, shots, bool(side and side.drill == "drilling")
 
 
 def xray_shot(ev):

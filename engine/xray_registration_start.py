@@ -1,6 +1,9 @@
-"""Where "Register from X-rays" starts: the best guess of ``T_P_Pre`` the console has.
+"""Where "Register from X-rays" starts: the best guess of ``T_P_Pre`` the console has; and
+with which shots (:func:`choose_shots`: the accepted AP and inlet, else the accepted pair
+spanning the widest angle, at least ``MIN_SPREAD_DEG``; ``engine.procedure_xray_registration``
+says when).
 
-In order (:func:`best_start`):
+The start, in order (:func:`best_start`):
 
 1. **The registration in use**, when known (markers, a file, an earlier X-ray registration):
    registering again refines it.
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from itertools import combinations
 from typing import Mapping, Optional, Sequence
 
 import numpy as np
@@ -37,6 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from engine.geometry import GeometryError, RigidTransform
 
+MIN_SPREAD_DEG = 20.0   # two accepted shots other than AP + inlet: their beams at least this far apart
 ACROSS_MM = 5.0         # how far a view's centre may lie from the shot's principal ray (σ)
 ALONG_MM = 30.0         # ... and from the isocentre along it (σ): the C-arm's height by eye
 MIN_RAY_ANGLE_DEG = 5.0  # rays closer than this leave the rotation about them unknown
@@ -125,3 +130,34 @@ def view_rays(shots: Sequence, plans: Optional[Mapping], centres: Mapping, gcfg)
         out.append(ViewRay(ev.shot_id, ev.view, RigidTransform(np.asarray(ev.T_P_source, float)),
                            tgt.direction_pre, tgt.centre_pre))
     return out
+
+
+def beam_angle_deg(a, b) -> float:
+    """Angle (degrees) between the principal rays of two ``ShotEvent``s' ``T_P_source``."""
+    za, zb = np.asarray(a.T_P_source)[:3, 2], np.asarray(b.T_P_source)[:3, 2]
+    return float(np.degrees(np.arccos(np.clip(za @ zb / (np.linalg.norm(za) * np.linalg.norm(zb)), -1.0, 1.0))))
+
+
+def choose_shots(side: Optional[str], accepted: Mapping[str, Mapping[str, str]], shots: Mapping) -> tuple[list, str]:
+    """``(ShotEvents to register with, "")`` or ``([], why not)`` (module doc: "When")."""
+    order = ([side] if side in accepted else []) + [s for s in accepted if s != side]
+    views: dict[str, list] = {}
+    for s in order:
+        for view, sid in accepted[s].items():
+            ev = shots.get(sid)
+            if ev is not None and ev.purpose == "hunting" and all(ev is not e for e in views.get(view, [])):
+                views.setdefault(view, []).append(ev)
+    usable = {v: [e for e in evs if e.T_P_source is not None and e.overlay_ok] for v, evs in views.items()}
+    if usable.get("ap") and usable.get("inlet"):
+        return [usable["ap"][0], usable["inlet"][0]], ""
+    pool = [e for evs in usable.values() for e in evs]
+    pairs = sorted(((beam_angle_deg(a, b), a, b) for a, b in combinations(pool, 2)), key=lambda p: -p[0])
+    if pairs and pairs[0][0] >= MIN_SPREAD_DEG:
+        return [pairs[0][1], pairs[0][2]], ""
+    flagged = [f"{v} {e.shot_id}" for v, evs in views.items() for e in evs if e.T_P_source is None or not e.overlay_ok]
+    why = "accept an AP and an inlet shot first (or two shots >= 20° apart)"
+    if pairs:
+        why += f"; the accepted shots span only {pairs[0][0]:.0f}°"
+    if flagged:
+        why += f"; flagged or not anchored (retake them): {', '.join(flagged)}"
+    return [], why

@@ -1,1 +1,2 @@
-"""Non-modal dialogs of the console (shown with ``show()``, never ``exec()``)."""
+"""Non-modal windows the console opens (set-up wizards, planning, Register from X-rays): shown with
+``show()``, never ``exec()``; the procedure never waits on one."""

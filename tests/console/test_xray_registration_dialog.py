@@ -107,6 +107,7 @@ def make_console(qtbot, tmp_path, cfg, phantom4):
 def test_the_dialog_shows_progress_then_the_overlays_and_accept_registers(make_console, qtbot):
     c = make_console(LIGHT)
     assert "registration: unknown" in c.win.registration_label.text()
+    assert not c.win.register_button.isHidden()                # the way on while not registered
     qtbot.mouseClick(c.win.register_button, Qt.MouseButton.LeftButton)     # too early: it only opens
     assert c.dialog.isVisible() and c.dialog.run is None
     assert "accept an AP and an inlet" in c.win.register_button.toolTip()
@@ -135,6 +136,7 @@ def test_the_dialog_shows_progress_then_the_overlays_and_accept_registers(make_c
     qtbot.waitUntil(lambda: "xray" in c.win.registration_label.text(), timeout=5000)
     assert c.stack.registration.get().method == "xray"
     assert not c.dialog.isVisible()                            # done: the window shows the registration
+    assert c.win.register_button.isHidden()                    # registered: File menu / Ctrl+R only
     qtbot.waitUntil(lambda: c.ctl.frames > 0, timeout=10_000)  # the DRR preview runs now
     accepted = c.ctl.state.accepted["left"]
     assert c.ctl.shots[accepted["ap"]].T_pre_source is not None    # re-anchored: frusta in 3D
@@ -171,5 +173,5 @@ def test_review_pictures_of_display_size_share_the_rows_equally(qtbot):
     d._show_reviews(reviews)
     for _ in range(3):                                          # re-laid out after each repaint
         qtbot.wait(30)
-    sides = {row[k].pixmap().height() for row in d.rows for k in ("shot", "edges", "checkerboard")}
-    assert len(sides) == 1 and sides.pop() >= 250, sides
+    sides = [row[k].pixmap().height() for row in d.rows for k in ("shot", "edges", "checkerboard")]
+    assert max(sides) - min(sides) <= 2 and min(sides) >= 250, sides          # columns differ by rounding

@@ -11,7 +11,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from engine.geometry import GeometryError, RigidTransform, pose_distance
-from engine.procedure_xray_registration import choose_shots
+from engine.xray_registration_start import choose_shots
 from engine.registration_state import RegistrationInfo
 from engine.views import view_direction
 from engine.xray_registration_start import ALONG_MM, ACROSS_MM, ViewRay, best_start, coarse_start
