@@ -225,7 +225,7 @@ class XrayRegistrationLive:
         if run.status in ("failed", "cancelled"):
             self._journal(run, run.status)
             return ("warn" if run.status == "failed" else "info"), f"registration from X-rays {run.message}"
-        return None
+        return "info", f"registration from X-rays {run.message}: check its overlays, then accept or reject"
 
     # -- the worker ---------------------------------------------------------------------
     def _work(self, run: Run) -> None:

@@ -43,11 +43,13 @@ class GuidancePanel(_Box):
         super().__init__("C-ARM", parent)
         self.grid = QGridLayout()
         self.grid.setHorizontalSpacing(10)
+        self.grid.setColumnStretch(2, 1)
         self.lay.addLayout(self.grid)
         self.rows: dict[str, tuple[QLabel, QLabel, QLabel]] = {}
         for r, joint in enumerate(JOINT_ORDER):
             cells = (QLabel(joint), QLabel("—"), QLabel(""))
             cells[1].setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+            cells[2].setWordWrap(True)      # "counter-clockwise seen from above" must not widen the column
             for c, w in enumerate(cells):
                 self.grid.addWidget(w, r, c)
             self.rows[joint] = cells

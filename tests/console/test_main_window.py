@@ -91,6 +91,13 @@ def test_left_column_never_wider_than_its_view(qtbot, size):
                                             colour="amber", diameters_mm={"60": 8.1, "90": 8.1},
                                             narrowest_depth_mm={"60": 48.0, "90": 48.0},
                                             planned_diameter_mm=7.5))
+    from engine.guidance import HINTS
+    from engine.procedure_events import GuidanceEvent, JointDelta
+
+    deltas = tuple(JointDelta(j, j.capitalize(), 57.6, "deg", 1.0, False, max(HINTS[j], key=len)) for j in HINTS)
+    w.guidance.show_event(GuidanceEvent(t=0.0, side="left", view="teardrop", mode="target", status="ok", reason="",
+                                        deltas=deltas, reached=False, joints_now=None, joints_target=None,
+                                        joints_delta=None))       # the longest hints ("counter-clockwise seen ...")
     for b in w.return_buttons.values():
         b.show()
     qtbot.wait(50)

@@ -19,7 +19,7 @@ from engine.ct.phantom import build_phantom, view_direction, view_target
 from engine.ct.source import LoadedCT
 from engine.events import PreviewFrameEvent
 from engine.geometry import RigidTransform, pose_distance
-from engine.procedure_events import GuidanceEvent, ShotEvent
+from engine.procedure_events import GuidanceEvent, MessageEvent, ShotEvent
 from engine.procedure_xray_registration import XrayRegistrationLive
 from engine.registration_xray.pose import target_error_mm, target_points
 from engine.session import Session
@@ -136,6 +136,8 @@ def test_cancel_reject_accept_each_journaled_the_accepted_one_in_use(cfg, tmp_pa
         assert [e.fraction for _, e in progress] == sorted(e.fraction for _, e in progress)
         assert len(progress) <= 10 * wall + 12           # ≤ 10 Hz, plus one per stage and shot check
         assert ev.status == "done" and ev.trusted and ev.seconds > 0
+        said = [m.text for m in r.of(MessageEvent)]
+        assert said[-1].startswith("registration from X-rays done") and "accept or reject" in said[-1], said
         assert [(rv.shot_id, rv.view) for rv in ev.reviews] == [(ap, "ap"), (inlet, "inlet")]
         for rv in ev.reviews:
             assert rv.shot.dtype == np.uint8 and rv.edges.shape == rv.shot.shape + (3,)
