@@ -6,8 +6,9 @@ operator differs: :class:`ConsoleOperator` presses the workflow bar's buttons (a
 switch) instead of calling the procedure, and waits until the console shows the new state.
 Time is the same simulated clock; after every clock step Qt events are processed so the
 panels update. Screenshots (``DIR/screenshots/NN-<side>-<step>-<action>.png``) are whole
-window grabs composed with the VTK view's pixels. Without a display it re-runs itself
-under ``xvfb-run``.
+window grabs composed with the VTK view's pixels, and while the "Register from X-rays"
+dialog is open, a grab of it too (``NN-...-<action>-xray-registration.png``). Without a
+display it re-runs itself under ``xvfb-run``.
 """
 
 from __future__ import annotations
@@ -19,10 +20,12 @@ import sys
 import time
 from pathlib import Path
 
-from engine.autopilot.headless import HeadlessOperator, ManualClock
+from engine.autopilot.headless import XRAY_REGISTRATION_WAIT_S, HeadlessOperator, ManualClock
 from engine.autopilot.operator import AutopilotError
 
 BUTTON_ACTIONS = ("capture", "accept", "reject", "retake", "back", "next", "start_drilling", "drilling_done")
+XRAY_DIALOG_BUTTONS = {"accept_xray_registration": "accept", "reject_xray_registration": "reject",
+                       "cancel_xray_registration": "cancel"}
 
 
 class ConsoleOperator(HeadlessOperator):
@@ -36,9 +39,20 @@ class ConsoleOperator(HeadlessOperator):
         self.signalled = [] if signalled is None else signalled   # SIGTERM / SIGINT names: stop cleanly
 
     def _pump(self, ms: int = 5):
-        from PySide6.QtTest import QTest
+        """Process Qt events for ``ms`` milliseconds, sleeping in between without the GIL:
+        ``QTest.qWait`` holds it while it waits, which starved the worker threads (the
+        registration from X-rays took 66 s instead of 3.5 s; measured, shared 2 cores)."""
+        from PySide6.QtCore import QEvent
+        from PySide6.QtWidgets import QApplication
 
-        QTest.qWait(ms)
+        end = time.monotonic() + ms / 1000.0
+        while True:
+            QApplication.processEvents()
+            QApplication.sendPostedEvents(None, QEvent.Type.DeferredDelete)
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(0.005, left))
         if self.signalled:
             raise AutopilotError(f"stopped by {self.signalled[0]}")
 
@@ -48,6 +62,11 @@ class ConsoleOperator(HeadlessOperator):
             return bar.buttons[action]
         if action == "select_side":
             return bar.side_buttons[arg]
+        if action == "register_xray":                # opens the dialog and starts the run (hidden: the menu's)
+            b = self.capp.win.register_button
+            return b if b.isVisible() else None
+        if action in XRAY_DIALOG_BUTTONS:
+            return self.capp.win.xray_dialog.buttons[XRAY_DIALOG_BUTTONS[action]]
         if action == "confirm":                      # the question's answer button, in the window
             self._pump(30)
             return self.capp.win.confirm_bar.buttons.get(arg)
@@ -85,6 +104,19 @@ class ConsoleOperator(HeadlessOperator):
             left -= dt
             self._pump(2)
 
+    def pause_real(self, seconds: float) -> None:
+        self._pump(max(1, int(round(seconds * 1000))))
+
+    def wait_xray_registration(self, timeout_s: float = XRAY_REGISTRATION_WAIT_S):
+        """The headless wait, then until the dialog shows that result (its screenshot must)."""
+        ev = super().wait_xray_registration(timeout_s)
+        dialog = self.capp.win.xray_dialog
+        deadline = time.monotonic() + self.wait_s
+        while (dialog.run, dialog.run_status) != (ev.run, ev.status) and time.monotonic() < deadline:
+            self._pump()
+        self._pump(60)
+        return ev
+
     def screenshot(self, action: str, arg=None) -> None:
         from console.screenshot import save_screenshot
 
@@ -93,6 +125,11 @@ class ConsoleOperator(HeadlessOperator):
         name = f"{self.n:02d}-{(st.side or 'none')}-{st.step or 'start'}-{action}{'-' + arg if arg else ''}.png"
         save_screenshot(self.capp.win, self.shots_dir / name, [self.capp.win.view3d])
         self.screenshots.append(name)
+        dialog = self.capp.win.xray_dialog
+        if dialog.isVisible():
+            extra = name.replace(".png", "-xray-registration.png")
+            dialog.grab().save(str(self.shots_dir / extra))
+            self.screenshots.append(extra)
 
 
 def _ensure_display() -> int | None:

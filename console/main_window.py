@@ -16,6 +16,7 @@ from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QHBoxLayout, QLabel, QMainWindow, QProgressBar, QPushButton,
                                QGridLayout, QScrollArea, QSizePolicy, QVBoxLayout, QWidget)
 
+from console.dialogs.xray_registration import XrayRegistrationDialog
 from console.panels.banner import Banner
 from console.panels.confirm_bar import ConfirmBar
 from console.panels.demo_controls import DemoControls
@@ -40,6 +41,7 @@ class MainWindow(QMainWindow):
     open_ct_requested = Signal()
     open_session_requested = Signal()
     export_requested = Signal()
+    register_xray_requested = Signal()
     setup_requested = Signal()            # File > Set-up…: the set-up wizards (console.dialogs.setup_wizard)
     plan_requested = Signal()             # File > Plan…: the planning dialog (console.dialogs.planning)
 
@@ -83,6 +85,13 @@ class MainWindow(QMainWindow):
             returns.addWidget(b, i // 2, i % 2)
             self.return_buttons[key] = b
         lv.addLayout(returns)
+        self.register_button = QPushButton("Register from X-rays")
+        self.register_button.setToolTip("2D/3D registration of the CT from the accepted AP and inlet shots "
+                                        "(a window shows it; nothing is used until you accept)")
+        self.register_button.clicked.connect(self.register_xray_requested.emit)
+        self.register_button.setVisible(False)       # shown while it is the way on (the controller)
+        lv.addWidget(self.register_button)
+        self.xray_dialog = XrayRegistrationDialog(self)        # non-modal; opened by the button or menu
         self.guidance = GuidancePanel()
         self.assessment = AssessmentPanel()
         lv.addWidget(self.side_warning)
@@ -179,7 +188,7 @@ class MainWindow(QMainWindow):
         self.summary.setStyleSheet(f"font-size: {int(round(20 * scale))}px; color: #e8eaed;")
         self.guidance.set_scale(scale)
         self.assessment.set_scale(scale)
-        for b in self.return_buttons.values():
+        for b in (*self.return_buttons.values(), self.register_button):
             b.setMinimumHeight(max(40, int(round(52 * scale))))
             b.setStyleSheet(f"font-size: {max(12, int(round(17 * scale)))}px; padding: 2px;")
         if self.demo_dock is not None:
@@ -217,7 +226,8 @@ class MainWindow(QMainWindow):
         for text, key, sig in (("Open CT…", "Ctrl+O", self.open_ct_requested),
                                ("Open / resume session…", "Ctrl+Shift+O", self.open_session_requested),
                                ("Export report…", "Ctrl+E", self.export_requested),
-                               ("Plan…", "Ctrl+P", self.plan_requested)):
+                               ("Plan…", "Ctrl+P", self.plan_requested),
+                               ("Register from X-rays…", "Ctrl+R", self.register_xray_requested)):
             a = QAction(text, self)
             a.setShortcut(QKeySequence(key))
             a.triggered.connect(sig.emit)

@@ -77,3 +77,20 @@ def present(image_u8: np.ndarray, T_pre_source: Optional[RigidTransform], K, dis
     if T_pre_source is not None:
         labels = MappingProxyType(edge_labels(T_pre_source, display, (h, w)))
     return Presented(shown, labels, frustum(T_pre_source, K, w, h, sdd_mm))
+
+
+def reanchored(shots: Mapping, T_P_Pre: Optional[RigidTransform], display: ImageTransform, sdd_mm: float) -> dict:
+    """A new registration (``T_P_Pre``; None: unknown) for recorded ``ShotEvent``s: shot id ->
+    a copy of each anchored one (``T_P_source``) with its pose in the CT, edge labels and
+    frustum following it, marked ``refreshed`` (not a new exposure); unanchored ones are left out."""
+    from dataclasses import replace
+
+    out = {}
+    for sid, ev in shots.items():
+        if ev.T_P_source is None:
+            continue
+        T_pre = T_P_Pre.inverse() @ RigidTransform(np.asarray(ev.T_P_source, float)) if T_P_Pre is not None else None
+        p = present(ev.display, T_pre, ev.K, display, sdd_mm)
+        out[sid] = replace(ev, T_pre_source=ro(T_pre.matrix) if T_pre is not None else None, shown=p.shown,
+                           labels=p.labels, frustum=p.frustum, refreshed=True)
+    return out

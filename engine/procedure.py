@@ -13,7 +13,8 @@ guidance and "Return to" (``engine.procedure_guidance``), the live safe-diameter
 the drill step and the predicted / achieved trajectories journaled at Start drilling /
 Drilling done (``engine.procedure_assessment``), the plans (``plans``, their owner: each change
 journaled and handed to guidance and the side check; loading, picking and the automatic plan
-run on ``engine.procedure_planning``'s worker).
+run on ``engine.procedure_planning``'s worker), "Register from X-rays" on a worker of its own
+with the surgeon's accept or reject (``engine.procedure_xray_registration``).
 An exposure is never refused: a capture always ends as a recorded shot (or, when the disk
 fails, as an error that stops capture with nothing already written lost).
 """
@@ -36,13 +37,14 @@ from engine.events import ErrorEvent, ro
 from engine.geometry import RigidTransform
 from engine.guidance import view_centres
 from engine.procedure_guidance import GuidanceLive
-from engine.presentation import present
+from engine.presentation import present, reanchored
 from engine.procedure_prompt import focus, prompt
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
                                      ShotEvent)
 from engine.procedure_live import LiveView, midline_x
 from engine.plan_state import CurrentPlans, PlanInfo
 from engine.procedure_planning import ACTIONS as PLAN_ACTIONS, PlanningService
+from engine.procedure_xray_registration import ACTIONS as XRAY_ACTIONS, ENDED as XRAY_ENDED, XrayRegistrationLive
 from engine.registration_state import CurrentRegistration, RegistrationInfo
 from engine.workflow_model import WorkflowError
 from engine.xray import shot_poses
@@ -106,6 +108,8 @@ class Procedure:
                                         else (lambda timeout: None), clock)
         self._unsub_plans = self.plans.subscribe(lambda info: self.do("_plan", info))
         self.shots: dict[str, ShotEvent] = {}
+        self.xray_registration = XrayRegistrationLive(cfg, ct, self.registration, session, self._publish,
+                                                      lambda n: self.do(XRAY_ENDED, n), self.plans.as_dicts, clock)
         self._unsub_reg = self.registration.subscribe(lambda info: self.do("_registration", info))
 
     # -- plumbing -----------------------------------------------------------------------
@@ -160,7 +164,7 @@ class Procedure:
         self._thread = None
         self.xray.stop()
         ok = self.guidance.stop() and ok
-        ok = self.planning.stop() and ok
+        ok = all([self.xray_registration.stop(), self.planning.stop()]) and ok     # both stopped, always
         if self.assessment is not None:
             ok = self.assessment.stop() and ok
         return ok
@@ -232,6 +236,9 @@ class Procedure:
             self._carm_reference(arg)
         elif action == "_calibration":
             self._use_calibration(arg)
+        elif action in XRAY_ACTIONS:                  # its own worker; it says what it did
+            self.xray_registration.do_now(action, arg, self.session.workflow, self.shots)
+            self._publish_state()
         elif action == "_plan":
             self._on_plan(arg)
         elif action in PLAN_ACTIONS:
@@ -291,6 +298,11 @@ class Procedure:
         T = info.T_P_Pre.matrix if info.T_P_Pre is not None else None
         if info.version > 0:
             self.session.note_registration(T, info.method, json_safe(dict(info.details)))
+            self.shots.update(moved := reanchored(self.shots, info.T_P_Pre if info.known else None,
+                                                  self.cfg.display, self.cfg.carm.sdd_mm))
+            for ev in moved.values():              # the shots' poses in the CT, labels, frusta follow
+                self._publish(ev)
+            self.guidance.registration_changed()
         inv = info.T_P_Pre.inverse().matrix if info.T_P_Pre is not None else None
         self._publish(RegistrationEvent(self.clock(), info.known, ro(T), info.method, info.details, ro(inv)))
         if not info.known and info.details.get("error"):
@@ -449,7 +461,8 @@ class Procedure:
                        ro(K), ro(T_P_source.matrix) if T_P_source is not None else None,
                        ro(T_pre.matrix) if T_pre is not None else None, overlay_ok, tuple(reasons), t_exposure,
                        p.shown, p.labels, p.frustum, tuple(warnings),
-                       MappingProxyType({k: ro(v) for k, v in (tracker or {}).items() if v is not None}))
+                       MappingProxyType({k: ro(v) for k, v in (tracker or {}).items() if v is not None}),
+                       tuple(circle) if circle is not None else None)
         self.shots[shot_id] = ev
         return ev
 
@@ -519,6 +532,7 @@ class Procedure:
             self.assessment.set_active(wf.active if step == "drill" else None)
         self.guidance.update(wf.active, step, accepted, self.shots)
         allowed.update(self.guidance.allowed(wf.active, accepted, self.shots))
+        allowed.update(self.xray_registration.allowed_now(wf, self.shots))
         summaries = {s: MappingProxyType(wf.summary(s)) for s in wf.sides if wf.sides[s].step == "done"}
         can_shoot = getattr(self.xray, "can_shoot", False)
         safe = {s: MappingProxyType({"predicted": self.session.predicted_assessments.get(s),
@@ -532,9 +546,9 @@ class Procedure:
             capture_stopped=self.session.capture_stopped, confirm=self._confirm,
             summaries=MappingProxyType(summaries), safe_diameters=MappingProxyType(safe),
             returning_to=self.guidance.returning_to,
-            prompt=prompt(wf.active, side.step if side else None, "pending" if pending else wf.view_state(),
-                          bool(side and side.drill == "drilling"), side.carm_view if side else None,
-                          can_shoot),
+            prompt=self.xray_registration.prompt(wf.active, step, "pending" if pending else wf.view_state(), allowed)
+            or prompt(wf.active, side.step if side else None, "pending" if pending else wf.view_state(),
+                      bool(side and side.drill == "drilling"), side.carm_view if side else None, can_shoot),
             focus=focus(side.step if side else None),
             side_summary=MappingProxyType(wf.summary(wf.active)) if wf.active else None)
         self._state = st

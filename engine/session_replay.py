@@ -67,6 +67,7 @@ class RecordedSession:
         self.assessments: dict[str, dict[str, float]] = {}
         self.predicted_assessments: dict[str, dict[str, float]] = {}
         self.registrations: list[dict] = []      # registrations made while running, in order
+        self.xray_registrations: list[dict] = []  # registrations from X-rays that set nothing
         self.calibrations: list[dict] = []       # calibrations accepted while running, in order
         self.plans: dict[str, dict] = {}         # side -> the last plan set while running ("plan" record)
         # kind ("achieved" | "predicted") -> side -> the assessed trajectory's facts (entry_mm, direction, ...)
@@ -131,6 +132,8 @@ class RecordedSession:
             self.calibrations.append({k: rec.get(k) for k in ("t", "utc", "kind", "file", "sha256", "record")})
         elif kind == "registration":
             self.registrations.append({k: rec.get(k) for k in ("t", "utc", "method", "T_P_Pre", "details")})
+        elif kind == "xray_registration":
+            self.xray_registrations.append({k: rec.get(k) for k in ("t", "utc", "outcome", "details")})
         elif kind == "plan":
             if rec["side"] not in ("left", "right"):
                 raise ValueError(f"plan for side {rec['side']!r}")

@@ -1,1 +1,2 @@
-"""Non-modal windows the console opens from its menu (set-up wizards, planning): the procedure never waits on one."""
+"""Non-modal windows the console opens (set-up wizards, planning, Register from X-rays): shown with
+``show()``, never ``exec()``; the procedure never waits on one."""

@@ -4,7 +4,7 @@ import numpy as np
 
 from engine.config import ImageTransform
 from engine.geometry import RigidTransform, intrinsics, look_at
-from engine.presentation import detector_corners, frustum, present
+from engine.presentation import detector_corners, frustum, present, reanchored
 
 
 def test_detector_corners_known_answer():
@@ -42,3 +42,32 @@ def test_present_flips_the_picture_and_moves_the_labels_with_it():
     assert flipped.shown[0, 5] == 255 and flipped.labels["right"] == "L" and flipped.labels["left"] == "R"
     assert not flipped.shown.flags.writeable
     assert present(img, None, intrinsics(100, 2.5, 1.5), ImageTransform(), 1000.0).labels is None
+
+
+def test_reanchored_shots_follow_a_new_registration():
+    """Source at the marker's origin looking along +z; the CT 10 mm to the marker's +x
+    (T_P_Pre: translation +10 x) puts the source at x = -10 in the CT; unanchored shots are
+    left out; an unknown registration takes the pose in the CT away."""
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Shot:
+        display: np.ndarray
+        K: np.ndarray
+        T_P_source: object
+        T_pre_source: object = None
+        shown: object = None
+        labels: object = None
+        frustum: object = None
+        refreshed: bool = False
+
+    K = intrinsics(1000.0, 49.5, 49.5)
+    img = np.zeros((100, 100), np.uint8)
+    shots = {"1": Shot(img, K, np.eye(4)), "2": Shot(img, K, None)}
+    moved = reanchored(shots, RigidTransform.from_rt(np.eye(3), [10.0, 0.0, 0.0]), ImageTransform(), 1000.0)
+    assert list(moved) == ["1"] and moved["1"].refreshed
+    assert np.allclose(np.asarray(moved["1"].T_pre_source)[:3, 3], [-10, 0, 0])
+    assert np.allclose(moved["1"].frustum.corners[0], [-10 - 50, -50, 1000])
+    assert moved["1"].labels is not None and shots["1"].T_pre_source is None          # a copy
+    gone = reanchored(moved, None, ImageTransform(), 1000.0)["1"]
+    assert gone.T_pre_source is None and gone.labels is None and gone.frustum is None
