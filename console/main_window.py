@@ -141,10 +141,8 @@ class MainWindow(QMainWindow):
             scroll = QScrollArea()
             scroll.setWidget(self.demo_controls)
             scroll.setWidgetResizable(True)
+            # its rows wrap (label above slider and value) rather than cut the values off
             scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
-            # as wide as its rows: the values at the rows' ends must not be cut off
-            scroll.setMinimumWidth(self.demo_controls.sizeHint().width()
-                                   + scroll.verticalScrollBar().sizeHint().width() + 2 * scroll.frameWidth())
             dock.setWidget(scroll)
             dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
                              | QDockWidget.DockWidgetFeature.DockWidgetClosable)

@@ -180,3 +180,20 @@ def test_demo_controls_show_every_value_without_a_horizontal_scroll(qtbot):
     assert scroll.viewport().width() >= w.demo_controls.minimumSizeHint().width(), \
         (scroll.viewport().width(), w.demo_controls.minimumSizeHint().width())
     assert w.demo_controls.width() <= scroll.viewport().width()
+
+
+def test_demo_controls_values_are_inside_the_dock(qtbot):
+    from PySide6.QtWidgets import QLabel
+
+    make_app()
+    w = MainWindow(load_config(ROOT / "config" / "default.yaml"), demo=True)
+    qtbot.addWidget(w)
+    w.resize(1920, 1080)
+    w.show()
+    qtbot.wait(100)
+    right = w.demo_dock.widget().viewport().mapToGlobal(w.demo_dock.widget().viewport().rect().topRight()).x()
+    values = [lab for lab in w.demo_controls.findChildren(QLabel) if lab.text().endswith(("°", "mm"))]
+    assert len(values) >= 10
+    for lab in values:                                  # each value's text ends inside the dock
+        end = lab.mapToGlobal(lab.rect().topLeft()).x() + lab.fontMetrics().horizontalAdvance(lab.text())
+        assert lab.isVisible() and end <= right + 1, (lab.text(), end, right)
