@@ -62,7 +62,7 @@ class DemoControls(QWidget):
                                     ("Cannula (simulated)", TOOL_CONTROLS, self._emit_tool)):
             box = QGroupBox(title)
             form = QFormLayout(box)
-            form.setRowWrapPolicy(QFormLayout.RowWrapPolicy.WrapLongRows)   # a narrow dock: value below
+            form.setRowWrapPolicy(QFormLayout.RowWrapPolicy.WrapAllRows)   # a narrow dock: label above
             for key, (label, unit, lo, hi, val) in spec.items():
                 row = _SliderRow(unit, lo, hi, val, signal)
                 form.addRow(label, row)
