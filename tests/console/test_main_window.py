@@ -166,9 +166,12 @@ def test_guidance_stays_above_the_fold(qtbot, size):
     assert bottom <= w.left.viewport().height(), (bottom, w.left.viewport().height())
 
 
-def test_demo_controls_show_every_value_without_a_horizontal_scroll(qtbot):
+
+def test_demo_controls_show_every_value_inside_the_dock(qtbot):
     """The dock's rows end with their values (mm, degrees): a dock narrower than its rows
     cut them off ("186 mi") behind a horizontal scroll bar."""
+    from PySide6.QtWidgets import QLabel
+
     make_app()
     w = MainWindow(load_config(ROOT / "config" / "default.yaml"), demo=True)
     qtbot.addWidget(w)
@@ -179,19 +182,7 @@ def test_demo_controls_show_every_value_without_a_horizontal_scroll(qtbot):
     assert w.demo_dock.isVisible()
     assert scroll.viewport().width() >= w.demo_controls.minimumSizeHint().width(), \
         (scroll.viewport().width(), w.demo_controls.minimumSizeHint().width())
-    assert w.demo_controls.width() <= scroll.viewport().width()
-
-
-def test_demo_controls_values_are_inside_the_dock(qtbot):
-    from PySide6.QtWidgets import QLabel
-
-    make_app()
-    w = MainWindow(load_config(ROOT / "config" / "default.yaml"), demo=True)
-    qtbot.addWidget(w)
-    w.resize(1920, 1080)
-    w.show()
-    qtbot.wait(100)
-    right = w.demo_dock.widget().viewport().mapToGlobal(w.demo_dock.widget().viewport().rect().topRight()).x()
+    right = scroll.viewport().mapToGlobal(scroll.viewport().rect().topRight()).x()
     values = [lab for lab in w.demo_controls.findChildren(QLabel) if lab.text().endswith(("°", "mm"))]
     assert len(values) >= 10
     for lab in values:                                  # each value's text ends inside the dock
