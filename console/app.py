@@ -60,8 +60,15 @@ class ConsoleApp:
         self.splash.finish(self.win)
         self.win.view3d.start()
         # the DRR kernels load while the CT is read: the first preview does not wait for them
-        self._warm = threading.Thread(target=warm_up, args=(self.cfg.threads.numba,), name="drr-warm-up",
-                                      daemon=True)
+        from engine import thread_priority
+
+        thread_priority.configure(self.cfg.threads.background_nice)
+
+        def warm():                       # its OpenMP team inherits the lowered priority
+            thread_priority.background()
+            warm_up(self.cfg.threads.numba)
+
+        self._warm = threading.Thread(target=warm, name="drr-warm-up", daemon=True)
         self._warm.start()
         self.load_ct(self.cfg)
 

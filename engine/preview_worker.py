@@ -15,6 +15,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from engine import thread_priority
+
 
 @dataclass(frozen=True, eq=False)
 class RenderRequest:
@@ -85,6 +87,7 @@ class LatestWinsWorker:
             return self._pending is None and not self._busy
 
     def _run(self) -> None:
+        thread_priority.background()          # yield the cores to the GUI and tracking threads
         while True:
             with self._cv:
                 while self._pending is None and not self._stop:

@@ -49,6 +49,7 @@ from engine.registration_state import CurrentRegistration, RegistrationInfo
 from engine.workflow_model import WorkflowError
 from engine.xray import shot_poses
 from engine.xray.positioner_check import PositionerCheck
+from engine import thread_priority
 
 log = logging.getLogger(__name__)
 HEARTBEAT_S = 1.0
@@ -197,6 +198,7 @@ class Procedure:
 
     # -- the worker ---------------------------------------------------------------------
     def _run(self) -> None:
+        thread_priority.background()          # yield the cores to the GUI and tracking threads
         while not self._stop.is_set():
             try:
                 item = self._q.get(timeout=self.poll_s)

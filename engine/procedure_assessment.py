@@ -29,6 +29,7 @@ from engine.events import ToolPoseEvent, ro
 from engine.kinematics import tool_in_ct
 from engine.procedure_events import VERDICT_COLOURS, AssessmentEvent
 from engine.session_store import SessionWriteError
+from engine import thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -210,6 +211,7 @@ class LiveAssessment:
             self._ready.set()
 
     def _run(self) -> None:
+        thread_priority.background()          # yield the cores to the GUI and tracking threads
         if self._assessor is None:
             self._build()
         while True:

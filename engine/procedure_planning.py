@@ -31,6 +31,7 @@ from engine.plan_events import PlanEvent, PlanProgressEvent, PlanSlicesEvent
 from engine.plan_slices import reformat
 from engine.plan_state import SIDES, CurrentPlans, PlanError, PlanInfo
 from engine.planning import auto_plan, load_plan, s2ai_direction, trajectory_angles
+from engine import thread_priority
 
 log = logging.getLogger(__name__)
 ACTIONS = ("plan_load", "plan_pick", "plan_auto", "plan_set", "plan_slices")
@@ -99,6 +100,7 @@ class PlanningService:
         return True
 
     def _run(self) -> None:
+        thread_priority.background()          # yield the cores to the GUI and tracking threads
         while True:
             try:
                 item = self._q.get(timeout=0.2)

@@ -58,6 +58,7 @@ from engine.geometry import GeometryError, RigidTransform
 from engine.workflow_model import VIEW_NAMES, VIEWS
 from engine.xray_registration_events import XrayRegistrationEvent, XrayRegistrationProgress
 from engine.xray_registration_start import choose_shots
+from engine import thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -229,6 +230,7 @@ class XrayRegistrationLive:
 
     # -- the worker ---------------------------------------------------------------------
     def _work(self, run: Run) -> None:
+        thread_priority.background()          # yield the cores to the GUI and tracking threads
         from engine.registration_xray import RegistrationCancelled, register_xray
 
         try:

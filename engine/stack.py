@@ -219,6 +219,9 @@ def build_stack(cfg: Config, session_folder: Path | str | None = None, *,
     from engine.xray import open_xray_source
     from engine.xray.sim_carm import make_drr_renderer
 
+    from engine import thread_priority
+
+    thread_priority.configure(cfg.threads.background_nice)   # the workers below lower themselves
     ct = ct or load_configured_ct(cfg)
     vol = ct.volume
     folder = Path(session_folder) if session_folder else new_session_folder(cfg)

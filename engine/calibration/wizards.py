@@ -27,6 +27,7 @@ import numpy as np
 from engine.calibration import CalibrationError
 from engine.calibration.files import base_record
 from engine.geometry import rotation_angles_deg
+from engine import thread_priority
 
 MIN_STEP_DEG = 1.5          # a pivot / spin pose is kept when the cannula turned this much since the last
 MAX_POSES = 400
@@ -348,6 +349,7 @@ class RegistrationWizard:
         self._thread.start()
 
     def _run(self) -> None:
+        thread_priority.background()          # yield the cores to the GUI and tracking threads
         from engine.marker_registration import register_loaded_ct
 
         t0 = time.perf_counter()
