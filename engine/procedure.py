@@ -50,6 +50,7 @@ from engine.workflow_model import WorkflowError
 from engine.xray import shot_poses
 from engine.xray.positioner_check import PositionerCheck
 from engine import thread_priority
+from engine.work_queue import WorkQueue
 
 log = logging.getLogger(__name__)
 HEARTBEAT_S = 1.0
@@ -84,10 +85,7 @@ class Procedure:
         self.poll_s = poll_s
         self._display = DisplaySettings(bone_dark=cfg.drr.bone_dark)
         self._subs: list[Callable] = []
-        self._q: queue.Queue = queue.Queue()
-        self._busy = 0
-        self._lock = threading.Lock()
-        self._idle = threading.Condition(self._lock)
+        self._work = WorkQueue()
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
         self._state: Optional[ProcedureState] = None
@@ -159,7 +157,7 @@ class Procedure:
         if self._thread is None:
             return True
         self._stop.set()
-        self._q.put(None)
+        self._work.end()
         self._thread.join(timeout)
         ok = not self._thread.is_alive()
         self._thread = None
@@ -179,19 +177,10 @@ class Procedure:
         "point", "slice", "u", "v", "slices_id"}, ``plan_auto`` side, ``plan_set`` {"side",
         "entry", "target"}, ``plan_slices`` {"side"[, "watch"]} (``engine.procedure_planning``);
         ``export_plans`` a folder (None: the session's). Any thread."""
-        with self._lock:
-            self._busy += 1
-        self._q.put((action, arg))
+        self._work.put((action, arg))
 
     def wait_until_idle(self, timeout: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout
-        with self._idle:
-            while self._busy:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._idle.wait(left)
-        return True
+        return self._work.wait_until_idle(timeout)
 
     def state(self) -> Optional[ProcedureState]:
         return self._state
@@ -201,7 +190,7 @@ class Procedure:
         thread_priority.background()          # yield the cores to the GUI and tracking threads
         while not self._stop.is_set():
             try:
-                item = self._q.get(timeout=self.poll_s)
+                item = self._work.get(self.poll_s)
             except queue.Empty:
                 item = False
             if item is None:
@@ -217,9 +206,7 @@ class Procedure:
                 self._publish(ErrorEvent(self.clock(), "procedure", str(exc), type(exc).__name__))
             finally:
                 if item:
-                    with self._idle:
-                        self._busy -= 1
-                        self._idle.notify_all()
+                    self._work.done()
 
     def _execute(self, action: str, arg) -> None:
         if action == "_state":

@@ -32,6 +32,7 @@ from engine.plan_slices import reformat
 from engine.plan_state import SIDES, CurrentPlans, PlanError, PlanInfo
 from engine.planning import auto_plan, load_plan, s2ai_direction, trajectory_angles
 from engine import thread_priority
+from engine.work_queue import WorkQueue
 
 log = logging.getLogger(__name__)
 ACTIONS = ("plan_load", "plan_pick", "plan_auto", "plan_set", "plan_slices")
@@ -49,9 +50,7 @@ class PlanningService:
     def __init__(self, ct, plans: CurrentPlans, publish: Callable, assessor: Callable,
                  clock: Callable[[], float] = time.monotonic):
         self.ct, self.plans, self._publish, self._assessor, self.clock = ct, plans, publish, assessor, clock
-        self._q: queue.Queue = queue.Queue()
-        self._busy = 0
-        self._idle = threading.Condition()
+        self._work = WorkQueue()
         self._thread: Optional[threading.Thread] = None
         self._stopping = threading.Event()
         self._watched: set[str] = set()
@@ -74,7 +73,7 @@ class PlanningService:
         if self._thread is None:
             return True
         self._stopping.set()
-        self._q.put(None)
+        self._work.end()
         self._thread.join(timeout)      # an automatic plan under way finishes first (< 1 s)
         ok = not self._thread.is_alive()
         self._thread = None
@@ -85,25 +84,16 @@ class PlanningService:
         self._put((action, arg))
 
     def _put(self, item) -> None:
-        with self._idle:
-            self._busy += 1
-        self._q.put(item)
+        self._work.put(item)
 
     def wait_until_idle(self, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
-        with self._idle:
-            while self._busy:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._idle.wait(left)
-        return True
+        return self._work.wait_until_idle(timeout)
 
     def _run(self) -> None:
         thread_priority.background()          # yield the cores to the GUI and tracking threads
         while True:
             try:
-                item = self._q.get(timeout=0.2)
+                item = self._work.get(0.2)
             except queue.Empty:
                 item = False
             if item is None:
@@ -120,9 +110,7 @@ class PlanningService:
                 self._progress(side, item[0] if item else "", f"{type(exc).__name__}: {exc}", ok=False)
             finally:
                 if item:
-                    with self._idle:
-                        self._busy -= 1
-                        self._idle.notify_all()
+                    self._work.done()
 
     def _execute(self, action: str, arg) -> None:
         if action == "_initial":
