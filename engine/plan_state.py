@@ -20,6 +20,7 @@ from types import MappingProxyType
 from typing import Callable, Mapping, Optional
 
 import numpy as np
+from engine.subscribers import Subscribers
 
 SIDES = ("left", "right")
 # where a plan came from: the CT's sidecar, the phantom's design, a Slicer file, picked on
@@ -137,7 +138,7 @@ class CurrentPlans:
         self._clock = clock
         self._lock = threading.Lock()
         self._plans: dict[str, PlanInfo] = dict(plans or {})
-        self._subs: list[Callable[[PlanInfo], None]] = []
+        self._subs: Subscribers[PlanInfo] = Subscribers()
         self.problems = tuple(problems)          # what the start could not use (said once)
 
     @classmethod
@@ -165,17 +166,8 @@ class CurrentPlans:
             info = make_plan(side, entry, target, source, clearance_mm, name, details,
                              (old.version if old else 0) + 1, self._clock())
             self._plans[side] = info
-            subs = list(self._subs)
-        for cb in subs:
-            cb(info)
+        self._subs.notify(info)
         return info
 
     def subscribe(self, cb: Callable[[PlanInfo], None]) -> Callable[[], None]:
-        with self._lock:
-            self._subs.append(cb)
-
-        def unsubscribe():
-            with self._lock:
-                if cb in self._subs:
-                    self._subs.remove(cb)
-        return unsubscribe
+        return self._subs.add(cb)

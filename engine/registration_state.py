@@ -16,6 +16,7 @@ from types import MappingProxyType
 from typing import Callable, Mapping, Optional
 
 from engine.geometry import RigidTransform
+from engine.subscribers import Subscribers
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ class CurrentRegistration:
         self._clock = clock
         self._lock = threading.Lock()
         self._info = RegistrationInfo(T_P_Pre, method if T_P_Pre is not None else "none", {}, 0, clock())
-        self._subs: list[Callable[[RegistrationInfo], None]] = []
+        self._subs: Subscribers[RegistrationInfo] = Subscribers()
 
     @classmethod
     def from_config(cls, cfg, clock: Callable[[], float] = time.monotonic) -> "CurrentRegistration":
@@ -64,17 +65,8 @@ class CurrentRegistration:
             info = RegistrationInfo(T_P_Pre, method, MappingProxyType(dict(details or {})),
                                     self._info.version + 1, self._clock())
             self._info = info
-            subs = list(self._subs)
-        for cb in subs:
-            cb(info)
+        self._subs.notify(info)
         return info
 
     def subscribe(self, cb: Callable[[RegistrationInfo], None]) -> Callable[[], None]:
-        with self._lock:
-            self._subs.append(cb)
-
-        def unsubscribe():
-            with self._lock:
-                if cb in self._subs:
-                    self._subs.remove(cb)
-        return unsubscribe
+        return self._subs.add(cb)
