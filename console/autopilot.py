@@ -13,6 +13,7 @@ display it re-runs itself under ``xvfb-run``.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -193,8 +194,12 @@ def run_console_autopilot(args) -> int:
         capp.win.view3d.close_vtk()
     result = finish(cfg, out, session_dir, sides, args.seed, error, log, clock(), time.perf_counter() - t0,
                     screenshots=op.screenshots)
-    sys.stdout.write(format_text(result.report))
-    sys.stdout.write(f"\n{len(op.screenshots)} screenshots in {shots_dir}\n")
+    if getattr(args, "json", False):          # as the headless autopilot: summary + report
+        json.dump({**result.summary, "report": result.report}, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        sys.stdout.write(format_text(result.report))
+        sys.stdout.write(f"\n{len(op.screenshots)} screenshots in {shots_dir}\n")
     if error:
         sys.stderr.write(f"error: the simulated procedure stopped: {error} (session kept in {session_dir})\n")
         return 1

@@ -21,10 +21,12 @@ def test_console_autopilot_both_sides(tmp_path, demo_config):
         "session.min_free_gb": 0.0})                 # CI disks may be small; refusal is tested apart
     out = tmp_path / "run"
     r = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, str(ROOT / "main.py"),
-                        "--config", str(cfg), "autopilot", "--out", str(out)],
+                        "--config", str(cfg), "autopilot", "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
+    printed = json.loads(r.stdout)                   # --json: what autopilot.json says, with the report
+    assert printed["report"] == report and printed["decisions"] == json.loads((out / "autopilot.json").read_text())["decisions"]
     assert report["schema"] == "report/1" and report["shots_on_disk"] == report["shots_counted"] >= 6   # AP, inlet shared
     for side in ("left", "right"):
         views = report["sides"][side]["views"]
