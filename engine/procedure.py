@@ -51,6 +51,7 @@ from engine.xray import shot_poses
 from engine.xray.positioner_check import PositionerCheck
 from engine import thread_priority
 from engine.work_queue import WorkQueue
+from engine.subscribers import Subscribers
 
 log = logging.getLogger(__name__)
 HEARTBEAT_S = 1.0
@@ -84,7 +85,7 @@ class Procedure:
         self.clock = clock
         self.poll_s = poll_s
         self._display = DisplaySettings(bone_dark=cfg.drr.bone_dark)
-        self._subs: list[Callable] = []
+        self._subs: Subscribers = Subscribers()
         self._work = WorkQueue()
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
@@ -113,8 +114,7 @@ class Procedure:
 
     # -- plumbing -----------------------------------------------------------------------
     def subscribe(self, cb: Callable) -> Callable[[], None]:
-        self._subs.append(cb)
-        return lambda: self._subs.remove(cb)
+        return self._subs.add(cb)
 
     def attach(self, engine) -> Callable[[], None]:
         """Hear the engine's tracking and tool events (the live overlays and side check, the
@@ -128,7 +128,7 @@ class Procedure:
         return detach
 
     def _publish(self, ev) -> None:
-        for cb in list(self._subs):
+        for cb in self._subs.snapshot():
             try:
                 cb(ev)
             except Exception as exc:  # a subscriber's bug must not stop the procedure

@@ -32,6 +32,7 @@ from engine.events import (ErrorEvent, Event, MarkerView, PreviewFrameEvent, Pre
 from engine.geometry import RigidTransform
 from engine.preview_worker import LatestWinsWorker, RenderRequest, RenderResult
 from engine.registration_state import CurrentRegistration
+from engine.subscribers import Subscribers
 from engine.tracking.source import TrackingSource
 from engine.tracking.state import MarkerStates
 
@@ -71,8 +72,7 @@ class Engine:
         self._unsub_reg = self.registration.subscribe(self._on_registration)
         self.sdd_mm, self.iso_mm, self.rerender_mm = sdd_mm, source_to_isocenter_mm, rerender_detector_mm
         self.states = MarkerStates(self.roles.values(), stale_after_s, clock=clock)
-        self._subs: list[Callable[[Event], None]] = []
-        self._subs_lock = threading.Lock()
+        self._subs: Subscribers[Event] = Subscribers()
         self._results: deque[RenderResult] = deque()
         self._worker = LatestWinsWorker(renderer, self._results.append) if renderer else None
         self._stop = threading.Event()
@@ -113,14 +113,7 @@ class Engine:
     # -- control (any thread) -----------------------------------------------------------
     def subscribe(self, callback: Callable[[Event], None]) -> Callable[[], None]:
         """Call ``callback(event)`` on the engine thread for every event; returns an unsubscribe."""
-        with self._subs_lock:
-            self._subs.append(callback)
-
-        def unsubscribe():
-            with self._subs_lock:
-                if callback in self._subs:
-                    self._subs.remove(callback)
-        return unsubscribe
+        return self._subs.add(callback)
 
     def set_registration(self, T_P_Pre: RigidTransform | None, method: str = "manual") -> None:
         """Set (or clear, None) the CT-to-patient-marker registration (on its owner)."""
@@ -340,8 +333,7 @@ class Engine:
         self._publish(ErrorEvent(self.clock(), where, msg, type(exc).__name__))
 
     def _publish(self, ev: Event) -> None:
-        with self._subs_lock:
-            subs = list(self._subs)
+        subs = self._subs.snapshot()
         for cb in subs:
             try:
                 cb(ev)

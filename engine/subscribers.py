@@ -2,8 +2,9 @@
 
 ``add(cb)`` returns the function that removes it again; ``notify(value)`` calls every callback
 added so far, on the caller's thread, outside any lock of the owner (a callback may read the
-owner or queue work). One implementation for engine/registration_state.py and
-engine/plan_state.py.
+owner or queue work); ``snapshot()`` for an owner that calls them itself (the engine and the
+procedure catch each subscriber's failure). One implementation for the registration's and the
+plans' owners, the engine thread's events and the procedure's.
 """
 
 from __future__ import annotations
@@ -29,8 +30,11 @@ class Subscribers(Generic[T]):
                     self._subs.remove(cb)
         return remove
 
-    def notify(self, value: T) -> None:
+    def snapshot(self) -> list[Callable[[T], None]]:
+        """The callbacks added so far (a copy: safe to call while others add or remove)."""
         with self._lock:
-            subs = list(self._subs)
-        for cb in subs:
+            return list(self._subs)
+
+    def notify(self, value: T) -> None:
+        for cb in self.snapshot():
             cb(value)

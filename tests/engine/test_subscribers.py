@@ -26,3 +26,14 @@ def test_a_callback_may_remove_itself_while_being_notified():
     subs.notify("x")
     subs.notify("y")
     assert got == ["x"]
+
+
+def test_a_snapshot_is_a_copy_the_owner_may_call_while_others_change_the_list():
+    subs = Subscribers()
+    got = []
+    subs.add(got.append)
+    snap = subs.snapshot()
+    subs.add(lambda v: got.append(("late", v)))         # added after the snapshot: not in it
+    for cb in snap:
+        cb(1)
+    assert got == [1] and len(subs.snapshot()) == 2
