@@ -4,7 +4,6 @@ progress and then, per shot, the X-ray, the DRR's edges and the checkerboard wit
 similarities; Accept sets the registration; a refused result's Accept stays disabled with
 the reason, and Reject keeps the registration in use."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -15,31 +14,19 @@ from console.app import make_app
 from console.controller import ConsoleController
 from console.dialogs.xray_registration import COLUMNS
 from console.main_window import MainWindow
-from engine.config import parse_config
-from engine.ct.phantom import build_phantom, view_direction, view_target
-from engine.ct.source import LoadedCT
+from engine.ct.phantom import view_direction, view_target
 from engine.stack import build_stack
-
-LIGHT = {"levels": [{"size_px": 64, "step_mm": 4.0, "optimiser": "cmaes", "sigma": 6.0, "max_evals": 400},
-                    {"size_px": 96, "step_mm": 4.0, "optimiser": "powell", "sigma": 0.5, "max_evals": 100}],
-         "check_evals": 30, "min_similarity": 0.7}
-TINY = {"levels": [{"size_px": 48, "step_mm": 6.0, "optimiser": "powell", "sigma": 0.5, "max_evals": 20}],
-        "check_evals": 4, "min_similarity": 0.999}
+import xreg_scenes
+from xreg_scenes import LIGHT, TINY, phantom4_ct
 
 
 @pytest.fixture(scope="module")
 def phantom4():
-    vol, plans = build_phantom(4.0)
-    return LoadedCT(vol, plans, "phantom 4 mm")
+    return phantom4_ct()
 
 
 def unregistered(cfg, tmp_path, xreg):
-    return dataclasses.replace(
-        cfg, registration=dataclasses.replace(cfg.registration, state="unknown"),
-        registration_xray=parse_config({"registration_xray": xreg}).registration_xray,
-        xray=dataclasses.replace(cfg.xray, image_px=128, calibration_error_mm=0.0),
-        drr=dataclasses.replace(cfg.drr, preview_px=64, backend="cpu"),
-        session=dataclasses.replace(cfg.session, folder=str(tmp_path / "sessions"), min_free_gb=0.0))
+    return xreg_scenes.unregistered(cfg, tmp_path / "sessions", xreg)
 
 
 class Console:

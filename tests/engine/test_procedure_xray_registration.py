@@ -4,7 +4,6 @@ cancelled, a rejected and an accepted run, each journaled with its inputs; the a
 one is set (near the simulated truth), the preview and guidance follow, the shots are
 re-anchored; a refused result cannot be accepted; not while drilling."""
 
-import dataclasses
 import threading
 import time
 from types import SimpleNamespace
@@ -14,9 +13,7 @@ import pytest
 
 from engine.autopilot.headless import HeadlessOperator, ManualClock
 from engine.autopilot.operator import AutopilotError
-from engine.config import parse_config
-from engine.ct.phantom import build_phantom, view_direction, view_target
-from engine.ct.source import LoadedCT
+from engine.ct.phantom import view_direction, view_target
 from engine.events import PreviewFrameEvent
 from engine.geometry import RigidTransform, pose_distance
 from engine.procedure_events import GuidanceEvent, MessageEvent, ShotEvent
@@ -25,28 +22,16 @@ from engine.registration_xray.pose import target_error_mm, target_points
 from engine.session import Session
 from engine.stack import build_stack
 from engine.xray_registration_events import XrayRegistrationEvent, XrayRegistrationProgress
-
-LIGHT = {"levels": [{"size_px": 64, "step_mm": 4.0, "optimiser": "cmaes", "sigma": 6.0, "max_evals": 400},
-                    {"size_px": 96, "step_mm": 4.0, "optimiser": "powell", "sigma": 0.5, "max_evals": 100}],
-         "check_evals": 30, "min_similarity": 0.7}
-TINY = {"levels": [{"size_px": 48, "step_mm": 6.0, "optimiser": "powell", "sigma": 0.5, "max_evals": 20}],
-        "check_evals": 4, "min_similarity": 0.999}
+from xreg_scenes import LIGHT, TINY, phantom4_ct, unregistered
 
 
 @pytest.fixture(scope="module")
 def phantom4():
-    vol, plans = build_phantom(4.0)
-    return LoadedCT(vol, plans, "phantom 4 mm")
+    return phantom4_ct()
 
 
 def unregistered_cfg(cfg, tmp_path, xreg):
-    return dataclasses.replace(
-        cfg, registration=dataclasses.replace(cfg.registration, state="unknown"),
-        registration_xray=parse_config({"registration_xray": xreg}).registration_xray,
-        xray=dataclasses.replace(cfg.xray, image_px=128, calibration_error_mm=0.0),
-        drr=dataclasses.replace(cfg.drr, preview_px=64, backend="cpu"),
-        threads=dataclasses.replace(cfg.threads, numba=1),
-        session=dataclasses.replace(cfg.session, folder=str(tmp_path), min_free_gb=0.0))
+    return unregistered(cfg, tmp_path, xreg, numba_threads=1)
 
 
 class Running:
