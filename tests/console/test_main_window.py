@@ -38,6 +38,17 @@ def window(qtbot):
     w.view3d.close_vtk()
 
 
+def window_at(qtbot, size):
+    """The main window shown at ``size`` (w, h) with the scale the console gives that height."""
+    make_app()
+    w = MainWindow(load_config(ROOT / "config" / "default.yaml"))
+    qtbot.addWidget(w)
+    w.show()
+    w.resize(*size)
+    w.apply_scale(round(max(0.6, min(1.6, size[1] / 1080.0)), 2))
+    return w
+
+
 def test_title_says_research_use_only(window):
     assert "Research use only" in window.windowTitle()
 
@@ -81,12 +92,7 @@ def test_left_column_never_wider_than_its_view(qtbot, size):
     return buttons in a row) would clip every line beside it at the right edge."""
     from engine.procedure_events import AssessmentEvent
 
-    make_app()
-    w = MainWindow(load_config(ROOT / "config" / "default.yaml"))
-    qtbot.addWidget(w)
-    w.show()
-    w.resize(*size)
-    w.apply_scale(round(max(0.6, min(1.6, size[1] / 1080.0)), 2))
+    w = window_at(qtbot, size)
     w.assessment.show_event(AssessmentEvent(t=0.0, side="left", kind="live", status="ok", verdict="tight",
                                             colour="amber", diameters_mm={"60": 8.1, "90": 8.1},
                                             narrowest_depth_mm={"60": 48.0, "90": 48.0},
@@ -146,12 +152,7 @@ def test_guidance_stays_above_the_fold(qtbot, size):
     step list shrinks to the current step so that it is not scrolled out of the left column."""
     from engine.procedure_events import GuidanceEvent
 
-    make_app()
-    w = MainWindow(load_config(ROOT / "config" / "default.yaml"))
-    qtbot.addWidget(w)
-    w.show()
-    w.resize(*size)
-    w.apply_scale(round(max(0.6, min(1.6, size[1] / 1080.0)), 2))
+    w = window_at(qtbot, size)
     w.workflow_bar.update_state({}, "left", "teardrop", {"ap": 1, "inlet": 1, "teardrop": 1})
     for b in w.return_buttons.values():
         b.show()
