@@ -58,7 +58,7 @@ def queues(capp) -> dict:
     b = c.bridge
     with b._lock:
         bridge = len(b._queue) + len(b._latest)
-    return {"bridge": bridge, "procedure": st.procedure._q.qsize(), "engine_results": len(st.engine._results),
+    return {"bridge": bridge, "procedure": st.procedure.backlog(), "engine_results": len(st.engine._results),
             "tracker_pending": len(getattr(st.tracking, "_pending", ()))}
 
 

@@ -23,7 +23,8 @@ from console.dialogs.planning_link import PLAN_EVENTS, PlanningLink
 from console.main_window import SHOT_VIEWS, MainWindow
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
 from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent, ProcedureState,
-                                     RegistrationEvent, ShotEvent, SideCheckEvent, StoredViewEvent, TargetViewEvent)
+                                     RegistrationEvent, ShotEvent, ShotsReleasedEvent, SideCheckEvent,
+                                     StoredViewEvent, TargetViewEvent)
 from engine.workflow_model import VIEW_NAMES
 from engine.xray_registration_events import XrayRegistrationEvent, XrayRegistrationProgress
 
@@ -102,6 +103,7 @@ class ConsoleController(QObject):
         for kind, slot in ((TrackingEvent, self.on_tracking), (ToolPoseEvent, self.on_tool),
                            (PreviewFrameEvent, self.on_preview), (PreviewStatusEvent, self.on_preview_status),
                            (ProcedureState, self.on_state), (ShotEvent, self.on_shot),
+                           (ShotsReleasedEvent, self.on_shots_released),
                            (OverlayEvent, self.on_overlays), (SideCheckEvent, self.on_side_check),
                            (RegistrationEvent, self.on_registration), (MessageEvent, self.on_message),
                            (GuidanceEvent, self.on_guidance), (AssessmentEvent, self.on_assessment),
@@ -309,6 +311,10 @@ class ConsoleController(QObject):
                 self._put_image(self.win.pending_panel, ev)
             return
         self._show_pending(ev)
+
+    def on_shots_released(self, ev: ShotsReleasedEvent):
+        for sid in ev.shot_ids:            # the engine let go of them: their images are on disk
+            self.shots.pop(sid, None)
 
     def _show_pending(self, ev: ShotEvent, caption: str = "PENDING — NOT ACCEPTED"):
         p = self.win.pending_panel

@@ -40,7 +40,7 @@ from engine.procedure_guidance import GuidanceLive
 from engine.presentation import present, reanchored
 from engine.procedure_prompt import focus, prompt
 from engine.procedure_events import (ConfirmRequest, MessageEvent, ProcedureState, RegistrationEvent,
-                                     ShotEvent)
+                                     ShotEvent, ShotsReleasedEvent)
 from engine.procedure_live import LiveView, midline_x
 from engine.plan_state import CurrentPlans, PlanInfo
 from engine.procedure_planning import ACTIONS as PLAN_ACTIONS, PlanningService
@@ -181,6 +181,10 @@ class Procedure:
 
     def wait_until_idle(self, timeout: float = 10.0) -> bool:
         return self._work.wait_until_idle(timeout)
+
+    def backlog(self) -> int:
+        """Actions and exposures queued and not yet handled."""
+        return self._work.unfinished
 
     def state(self) -> Optional[ProcedureState]:
         return self._state
@@ -462,7 +466,8 @@ class Procedure:
         from engine.xray.source import default_fov_circle
 
         shots_dir = self.session.shots_dir
-        for sid in list_shot_ids(shots_dir):
+        in_use = set(self.session.workflow.shots_in_use())
+        for sid in (s for s in list_shot_ids(shots_dir) if s in in_use):
             try:
                 meta = read_meta(shots_dir, sid)
                 image = load_image(shots_dir, sid)
@@ -510,6 +515,12 @@ class Procedure:
 
     def _publish_state(self) -> None:
         wf = self.session.workflow
+        in_use = set(wf.shots_in_use())
+        released = tuple(sid for sid in self.shots if sid not in in_use)
+        for sid in released:                           # on disk; nothing shows their pixels again
+            del self.shots[sid]
+        if released:
+            self._publish(ShotsReleasedEvent(self.clock(), released))
         side = wf.side()
         allowed = {k: (a.ok, a.reason) for k, a in self.session.allowed_actions().items()}
         if not getattr(self.xray, "can_shoot", False):

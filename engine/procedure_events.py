@@ -63,6 +63,17 @@ class ProcedureState:
 
 
 @dataclass(frozen=True, eq=False)
+class ShotsReleasedEvent:
+    """Shots nothing shows or computes with any more (``Workflow.shots_in_use``: rejected,
+    superseded, retaken): the procedure let go of their images and the console does too.
+    They stay on disk, in the journal and in the counts. Delivered in order with the
+    ShotEvents (never coalesced), so a release never overtakes the shot it names."""
+
+    t: float
+    shot_ids: tuple
+
+
+@dataclass(frozen=True, eq=False)
 class ShotEvent:
     """A recorded exposure. ``image``: detector frame, larger = more attenuation;
     ``display``: uint8 detector frame as the monitor shows it (polarity per config; the 3D

@@ -37,6 +37,12 @@ class WorkQueue:
             self._unfinished -= 1
             self._cv.notify_all()
 
+    @property
+    def unfinished(self) -> int:
+        """Items put and not yet done (the backlog a soak watches)."""
+        with self._cv:
+            return self._unfinished
+
     def wait_until_idle(self, timeout: float) -> bool:
         """True once every item put so far is done; False after ``timeout`` s."""
         deadline = time.monotonic() + timeout

@@ -113,6 +113,18 @@ class Workflow(NamedActions):
             else out[f"select_side:{SIDES[0]}"]
         return out
 
+    def shots_in_use(self) -> tuple[str, ...]:
+        """The shots anything still shows or computes with, in capture order: every side's
+        accepted views and pending shot, and the latest shot of each side (a finished side's
+        verification; side-less: the latest calibration shot). The others (rejected,
+        superseded, retaken) are on disk and in the counts; nothing needs their pixels."""
+        keep = {sid for s in self.sides.values() for sid in (*s.accepted.values(), s.pending) if sid}
+        latest: dict = {}
+        for rec in self.shots.values():
+            latest[rec.tag.side] = rec.shot_id
+        keep.update(latest.values())
+        return tuple(sid for sid in self.shots if sid in keep)
+
     def counts(self, side: str) -> dict:
         """Per view: xrays, accepted, rejected, retaken, pending, superseded, shared,
         verification, by_purpose (see :func:`engine.workflow_counts.view_counts`)."""

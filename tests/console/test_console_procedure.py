@@ -347,16 +347,31 @@ def test_resumed_session_shows_its_accepted_shots_again(qtbot, tmp_path, phantom
         c.settle()
         c.aim("ap", "left")
         c.click("capture")
+        rejected = c.ctl.state.pending
+        c.click("reject")
+        assert rejected in c.stack.procedure.shots              # still the side's latest shot
+        c.click("capture")
+        # no longer: its images are let go of in the engine and the console (on disk only)
+        qtbot.waitUntil(lambda: rejected not in c.ctl.shots, timeout=5000)
+        assert rejected not in c.stack.procedure.shots
+        c.click("capture")                      # supersedes the pending one
+        superseded = [sid for sid in c.stack.session.workflow.shots if sid != rejected][0]
         c.click("accept")
         c.click("capture")                      # an inlet shot left pending when the console quits
+        in_use = {c.ctl.state.accepted["left"]["ap"], c.ctl.state.pending}
+        qtbot.waitUntil(lambda: set(c.ctl.shots) == in_use, timeout=5000)
+        assert set(c.stack.procedure.shots) == in_use and superseded not in in_use
     finally:
         c.close()
+    on_disk = sorted(p.name for p in (tmp_path / "s1" / "shots").iterdir())
+    assert len(on_disk) == 4 and rejected in on_disk and superseded in on_disk       # nothing lost
     c = Console(qtbot, cfg, ct, session_folder=tmp_path / "s1", resume=True)
     try:
         c.settle()
         st = c.ctl.state
         assert st.side == "left" and st.step == "inlet" and st.view_state == "pending"
-        assert dict(st.step_counts)["ap"] == 1 and dict(st.step_counts)["inlet"] == 1
+        assert dict(st.step_counts)["ap"] == 3 and dict(st.step_counts)["inlet"] == 1
+        assert set(c.stack.procedure.shots) == in_use            # only what is shown is read back
         qtbot.waitUntil(lambda: c.win.shot_panels["ap"].has_image(), timeout=5000)
         assert c.win.pending_panel.has_image()
         assert "shot:ap" in c.win.view3d.item_keys()

@@ -12,10 +12,13 @@ def test_idle_only_once_every_item_put_is_done_and_the_end_marker_is_not_counted
     w.put("a")
     w.put("b")
     w.end()
+    assert w.unfinished == 2
     assert not w.wait_until_idle(0.05)
     assert w.get(0.1) == "a"
+    assert w.unfinished == 2                           # taken, not done yet
     w.done()
     assert not w.wait_until_idle(0.05)                 # "b" is still unfinished
+    assert w.unfinished == 1
     assert w.get(0.1) == "b"
     w.done()
     assert w.wait_until_idle(0.01)

@@ -291,6 +291,34 @@ def test_bilateral_ap_and_inlet_are_shared_once_and_counted_under_both_sides(wf)
     assert wf.sides["left"].accepted["ap"] == ap
 
 
+def test_shots_in_use_are_the_accepted_the_pending_and_each_sides_latest(wf):
+    wf.capture("cal1", ShotTag(None, None, "calibration"))
+    wf.capture("cal2", ShotTag(None, None, "calibration"))
+    wf.select_side("left")
+    wf.capture("L1")
+    wf.reject()
+    wf.capture("L2")
+    wf.capture("L3")                    # L2 superseded
+    wf.accept()                         # AP: L3 (shared with the right side)
+    wf.capture("L4")
+    wf.accept()                         # inlet: L4
+    wf.back()
+    wf.capture("L5")                    # retakes L4 on the left, L5 pending
+    # hand: L3 accepted (AP, both sides); L4 still the right side's inlet (shared when it was
+    # accepted); L5 pending and the left's latest; cal2 the side-less latest. Out: cal1,
+    # L1 (rejected), L2 (superseded).
+    assert wf.shots_in_use() == ("cal2", "L3", "L4", "L5")
+    wf.reject()                         # L5 rejected, but still the left side's latest shot
+    assert wf.shots_in_use() == ("cal2", "L3", "L4", "L5")
+    wf.capture("L6")
+    wf.accept()                         # the left's inlet: L6; L5 out
+    assert wf.shots_in_use() == ("cal2", "L3", "L4", "L6")
+    wf.select_side("right")             # AP L3 and inlet L4 accepted there: teardrop
+    wf.retake("inlet")                  # the right's inlet: L4 is nobody's any more
+    wf.capture("R1")
+    assert wf.shots_in_use() == ("cal2", "L3", "L6", "R1")
+
+
 def test_sharing_can_be_turned_off_by_config(clock):
     cfg = Config(session=SessionConfig(share_bilateral_views=False), xray=XRay(exposure_s=0.25))
     wf = Workflow.from_config(cfg, clock=clock)
