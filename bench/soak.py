@@ -62,6 +62,17 @@ def queues(capp) -> dict:
             "tracker_pending": len(getattr(st.tracking, "_pending", ()))}
 
 
+def sample(capp, t: float, shots: int) -> dict:
+    """One sample of the running console: resources, queues, the GUI's longest block since
+    the last reset, the C-arm marker's samples received so far (0 before the first)."""
+    c, stack = capp.controller, capp.stack
+    counts = stack.tracking.stats().markers.get(capp.cfg.markers.carm)
+    return {"t": round(t, 2), "rss_mb": round(rss_mb(), 1), "fds": len(os.listdir("/proc/self/fd")),
+            "py_threads": threading.active_count(), "native_threads": native_threads(), "shots": shots,
+            "frames": c.frames, "block_ms": round(c.block_meter.max_block_s * 1e3, 1),
+            "tracking_received": counts.received if counts is not None else 0, **queues(capp)}
+
+
 def _ensure_display(argv) -> int | None:
     if os.environ.get("DISPLAY") or os.environ.get("XG_NO_REEXEC"):
         return None
@@ -78,7 +89,6 @@ def run(a) -> dict:
     app, capp = open_console(a.config, "xg-soak-")
     if capp is None:
         return {"error": "the console did not start"}
-    cfg = capp.cfg
     c, stack = capp.controller, capp.stack
     lat: list[tuple[float, float]] = []
     clock = stack.engine.clock
@@ -86,7 +96,7 @@ def run(a) -> dict:
     stack.procedure.do("select_side", "left")
     base = stack.sim_or.aim_carm(view_direction("ap"), view_target("ap"))
     duration = a.minutes * 60.0
-    samples, shots, marker = [], 0, cfg.markers.carm
+    samples, shots = [], 0
     t0 = time.monotonic()
     next_move, next_sample, next_shot, reject_at = t0, t0, t0 + a.warmup_s / 2, None
     while (t := time.monotonic() - t0) < duration:
@@ -104,12 +114,7 @@ def run(a) -> dict:
             stack.procedure.do("reject")
             reject_at = None
         if now >= next_sample:
-            samples.append({"t": round(t, 2), "rss_mb": round(rss_mb(), 1),
-                            "fds": len(os.listdir("/proc/self/fd")), "py_threads": threading.active_count(),
-                            "native_threads": native_threads(), "shots": shots, "frames": c.frames,
-                            "block_ms": round(c.block_meter.max_block_s * 1e3, 1),
-                            "tracking_received": stack.tracking.stats().markers[marker].received,
-                            **queues(capp)})
+            samples.append(sample(capp, t, shots))
             c.block_meter.reset()
             next_sample += 5.0
         app.processEvents()

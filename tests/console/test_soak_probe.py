@@ -1,6 +1,7 @@
-"""bench/soak.py's probes and verdict: its queue sampling reads the real console's queues
-(it once read a private attribute that a refactor removed, found only by running the
-10-minute soak), and its verdict on synthetic samples with known answers."""
+"""bench/soak.py's probes and verdict: its sampling reads the real console's queues and
+counters (it once read a private attribute that a refactor removed, and once a marker's
+count before the tracker's first sample: both found only by running the 10-minute soak),
+and its verdict on synthetic samples with known answers."""
 
 import dataclasses
 import importlib.util
@@ -44,10 +45,13 @@ def test_the_queue_probe_reads_a_running_console(qtbot, tmp_path):
     capp.start()
     try:
         assert capp.wait_until_running(60)
+        first = soak.sample(capp, 0.0, 0)         # at once: maybe before the tracker's first sample
+        assert first["tracking_received"] >= 0 and first["shots"] == 0
         capp.stack.procedure.do("select_side", "left")
         capp.stack.procedure.do("capture")
         assert capp.stack.procedure.backlog() >= 1 or capp.stack.procedure.shots   # queued, or done already
         assert capp.stack.procedure.wait_until_idle(30)
+        qtbot.waitUntil(lambda: soak.sample(capp, 1.0, 1)["tracking_received"] > 0, timeout=5000)
         q = soak.queues(capp)
         assert set(q) == {"bridge", "procedure", "engine_results", "tracker_pending"}
         assert q["procedure"] == 0 and all(isinstance(v, int) and v >= 0 for v in q.values())
