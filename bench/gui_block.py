@@ -1,9 +1,11 @@
 """The console's longest GUI-thread block during a simulated hunt (run under xvfb-run).
 
 Opens the real console on the demo config, selects a side and sweeps the simulated C-arm
-the way an assistant hunts a view (60 Hz updates) for ``--seconds``, while a 10 ms timer on
-the GUI thread records the longest gap between its ticks (``GuiBlockMeter``). Captures one
-shot half-way so the overlay path is exercised too. Prints one JSON object.
+the way an assistant swings it to a view (``engine.bench_latency.hunting_sweep``, 60 Hz
+updates; fast enough that nearly every update asks for a new preview frame) for
+``--seconds``, while a 10 ms timer on the GUI thread records the longest gap between its
+ticks (``GuiBlockMeter``). Captures one shot half-way so the shot's path is exercised too.
+Prints one JSON object: the block, the preview frames shown and asked for per second.
 
     xvfb-run -a python bench/gui_block.py --seconds 30
 """
@@ -12,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -52,7 +53,9 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--config", default=str(ROOT / "config" / "default.yaml"))
     args = ap.parse_args()
+    from engine.bench_latency import hunting_sweep
     from engine.ct.phantom import view_direction, view_target
+    from engine.events import PreviewRequestEvent
 
     app, capp = open_console(args.config, "xg-gui-bench-")
     if capp is None:
@@ -67,18 +70,19 @@ def main() -> int:
     while time.monotonic() - t0 < 3.0 or (not getattr(capp, "_gc_frozen", False) and time.monotonic() - t0 < 60):
         app.processEvents()
         time.sleep(0.005)
+    asked = []
+    stack.engine.subscribe(lambda ev: asked.append(1) if isinstance(ev, PreviewRequestEvent) and not ev.still
+                           else None)
     c.block_meter.reset()
     app._xg_gc.longest_ms = 0.0
     cpu0 = time.thread_time()          # the GUI thread's own CPU time (less load-dependent)
-    frames0 = c.frames
+    frames0, asked0 = c.frames, len(asked)
     t0 = time.monotonic()
     next_move = t0
     shot = False
     while (t := time.monotonic() - t0) < args.seconds:
         if time.monotonic() >= next_move:
-            stack.sim_or.set_carm(orbital=base.orbital + 10 * math.sin(0.5 * t),
-                                  angular=base.angular + 12 * math.sin(0.31 * t),
-                                  lift=base.lift, wigwag=base.wigwag, inout=base.inout)
+            stack.sim_or.set_carm(**hunting_sweep(base, t))
             next_move += 1 / 60
         if not shot and t > args.seconds / 2:
             stack.procedure.do("capture")
@@ -87,6 +91,7 @@ def main() -> int:
         time.sleep(0.002)
     out = {"seconds": args.seconds, "max_block_ms": c.block_meter.max_block_s * 1e3,
            "preview_frames": c.frames - frames0, "preview_fps": (c.frames - frames0) / args.seconds,
+           "preview_requests_per_s": (len(asked) - asked0) / args.seconds,
            "bridge_coalesced": c.bridge.dropped_stale,
            "gc_longest_ms": app._xg_gc.longest_ms, "gc_passes": app._xg_gc.passes,
            "gui_cpu_share": (time.thread_time() - cpu0) / args.seconds,

@@ -21,6 +21,7 @@ from PySide6.QtCore import QObject, QTimer, Signal
 from console.bridge import EngineBridge
 from console.dialogs.planning_link import PLAN_EVENTS, PlanningLink
 from console.main_window import SHOT_VIEWS, MainWindow
+from console.panels.unchanged import set_text
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
 from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent, ProcedureState,
                                      RegistrationEvent, ShotEvent, ShotsReleasedEvent, SideCheckEvent,
@@ -29,6 +30,10 @@ from engine.workflow_model import VIEW_NAMES
 from engine.xray_registration_events import XrayRegistrationEvent, XrayRegistrationProgress
 
 CANNULA_REDRAW_MM, CANNULA_REDRAW_DEG = 1.0, 0.5   # 3D cannula redrawn beyond tracker noise (paint budget)
+# numbers that change with every frame (fps, render time, latency, the tracker's clock) are
+# written at most this often: readable, and not a label re-layout 30-60 times a second
+READOUT_HZ = 4.0
+SLIDERS_HZ = 10.0    # the demo dock's C-arm sliders follow a scripted move this often (tracking events keep coming)
 STATE_COLORS = {"ok": "#5fd37a", "stale": "#e8b03a", "lost": "#ff5a5a"}
 UNREGISTERED = "CT not registered to the patient marker: no DRR preview, no CT in 3D"
 PREVIEW_BANNERS = {"frozen": "Preview frozen: {reason}", "no_registration":
@@ -92,6 +97,8 @@ class ConsoleController(QObject):
         self.registered = bool(stack.registration.get().known)     # RegistrationEvent keeps it
         self._fps_t0, self._fps_n, self.fps = time.perf_counter(), 0, 0.0
         self._last_3d = self._last_tool_3d = 0.0
+        self._last_readout = self._last_clock_readout = self._last_joints_shown = 0.0
+        self._shown_still = None
         self._drawn_tool = None
         self._shown_joints = None
         win.view3d.set_max_rate(self.cfg.ui.view3d_max_hz, self.cfg.ui.view3d_multisamples)
@@ -290,7 +297,7 @@ class ConsoleController(QObject):
 
     def on_guidance(self, ev: GuidanceEvent):
         if self.state is not None and self.state.focus == "views" and ev.mode != "return":
-            self.win.guidance.hide()
+            self.win.guidance.clear()
             return
         self.win.guidance.show_event(ev)
 
@@ -362,7 +369,8 @@ class ConsoleController(QObject):
 
     def on_preview(self, ev: PreviewFrameEvent):
         p = self.win.drr_panel
-        p.set_image(ev.shown if ev.shown is not None else ev.image)
+        n = self.cfg.drr.preview_px          # a coarse frame covers the full frame's field
+        p.set_image(ev.shown if ev.shown is not None else ev.image, extent=(n, n))
         p.set_orientation(dict(ev.labels) if ev.labels else None)
         self.frames += 1
         if self.frames == 1:
@@ -371,11 +379,14 @@ class ConsoleController(QObject):
         now = time.perf_counter()
         if now - self._fps_t0 >= 1.0:
             self.fps, self._fps_n, self._fps_t0 = self._fps_n / (now - self._fps_t0), 0, now
-        latency_ms = (self.stack.engine.clock() - ev.t_tracking) * 1e3
-        p.info.setText(f"{'AT REST · full quality' if ev.still else 'MOVING · coarse'} · "
-                       f"{self.fps:4.1f} fps · render {ev.render_s * 1e3:.0f} ms")
-        self.win.render_label.setText(f"render {ev.render_s * 1e3:.0f} ms")
-        self.win.latency_label.setText(f"latency {latency_ms:.0f} ms" if 0 <= latency_ms < 10_000 else "latency —")
+        if ev.still != self._shown_still or now - self._last_readout >= 1 / READOUT_HZ:
+            self._shown_still, self._last_readout = ev.still, now
+            latency_ms = (self.stack.engine.clock() - ev.t_tracking) * 1e3
+            set_text(p.info, f"{'AT REST · full quality' if ev.still else 'MOVING · coarse'} · "
+                             f"{self.fps:4.1f} fps · render {ev.render_s * 1e3:.0f} ms")
+            set_text(self.win.render_label, f"render {ev.render_s * 1e3:.0f} ms")
+            set_text(self.win.latency_label,
+                     f"latency {latency_ms:.0f} ms" if 0 <= latency_ms < 10_000 else "latency —")
         # the live frustum follows the C-arm once it rests: redrawing 3D during the hunt
         # would cost the GUI thread 50-150 ms a frame with software OpenGL
         if ev.still and ev.frustum is not None and now - self._last_3d > self.win.view3d.min_interval_s:
@@ -391,21 +402,22 @@ class ConsoleController(QObject):
     def on_tracking(self, ev: TrackingEvent):
         self.markers = dict(ev.markers)
         dc = self.win.demo_controls
-        if dc is not None and self.stack.sim is not None:
+        now = time.perf_counter()
+        if dc is not None and self.stack.sim is not None and now - self._last_joints_shown >= 1 / SLIDERS_HZ:
             j = self.stack.sim.carm_joints()          # moves from scripts or the autopilot show too
             if j != self._shown_joints:              # not five slider updates per tracking frame
-                self._shown_joints = j
+                self._shown_joints, self._last_joints_shown = j, now
                 dc.set_carm({k: getattr(j, k) for k in dc.carm()})
         for role, lab in self.win.marker_labels.items():
             m = self.markers.get(role)
             state = m.state if m else "lost"
             name = {"carm": "C-arm", "patient": "Patient", "tool": "Cannula"}[role]
-            lab.setText(f"<span style='color:{STATE_COLORS[state]}'>●</span> {name} {state}")
+            set_text(lab, f"<span style='color:{STATE_COLORS[state]}'>●</span> {name} {state}")
         c = ev.clock
-        if c is not None:
-            self.win.clock_label.setText(
-                "tracker clock: its own times not sent" if c.offset_s is None else
-                f"tracker clock {c.offset_s:+.3f} s · jitter {c.jitter_s * 1e3:.1f} ms")
+        if c is not None and now - self._last_clock_readout >= 1 / READOUT_HZ:
+            self._last_clock_readout = now
+            set_text(self.win.clock_label, "tracker clock: its own times not sent" if c.offset_s is None else
+                     f"tracker clock {c.offset_s:+.3f} s · jitter {c.jitter_s * 1e3:.1f} ms")
 
     def on_tool(self, ev: ToolPoseEvent):
         now = time.perf_counter()

@@ -118,6 +118,11 @@ def _row(measure, value, unit="", bar=None, ok=None, note=""):
     return {"measure": measure, "value": value, "unit": unit, "bar": bar, "pass": ok, "note": note}
 
 
+def _asked(per_s) -> str:
+    """The note of a preview-rate row: how many frames the C-arm's motion asked for."""
+    return "" if per_s is None else f"the sweep asked for {per_s:.0f} frames/s"
+
+
 def _le(v, limit):
     return None if v is None else v <= limit
 
@@ -145,7 +150,7 @@ def rows(doc: dict) -> list[dict]:
     lat = doc.get("preview_latency") or {}
     if "latency_ms_p95" in lat:
         out.append(_row("preview fps during motion (engine)", round(lat["fps_moving"], 1), "fps", "≥ 30",
-                        lat["fps_moving"] >= 30))
+                        lat["fps_moving"] >= 30, _asked(lat.get("requests_per_s"))))
         out.append(_row("tracking → preview latency p50", round(lat["latency_ms_p50"], 1), "ms"))
         out.append(_row("tracking → preview latency p95", round(lat["latency_ms_p95"], 1), "ms", "≤ 50",
                         _le(lat["latency_ms_p95"], 50)))
@@ -154,7 +159,7 @@ def rows(doc: dict) -> list[dict]:
         out.append(_row("GUI thread's longest block (console, software OpenGL)", round(gui["max_block_ms"], 1),
                         "ms", "≤ 33", _le(gui["max_block_ms"], 33)))
         out.append(_row("preview fps in the console during motion", round(gui["preview_fps"], 1), "fps", "≥ 30",
-                        gui["preview_fps"] >= 30))
+                        gui["preview_fps"] >= 30, _asked(gui.get("preview_requests_per_s"))))
     fp = doc.get("first_preview") or {}
     if fp.get("first_preview_after_ct_s") is not None:
         out.append(_row(f"first preview after the CT is read ({'×'.join(map(str, fp['shape']))})",

@@ -10,13 +10,20 @@ nothing: the engine computed every number. GUI thread only.
 
 from __future__ import annotations
 
-from PySide6.QtCore import Qt
+import time
+
+from PySide6.QtCore import Qt, QTimer
 from PySide6.QtWidgets import QGridLayout, QLabel, QVBoxLayout, QWidget
 
+from console.panels.unchanged import set_style, set_text
 from engine.workflow_model import VIEW_NAMES
 
 VERDICT = {"ok": ("#009E73", "OK"), "tight": ("#E69F00", "TIGHT"), "breach": ("#D55E00", "BREACH")}
 JOINT_ORDER = ("orbital", "angular", "lift", "inout", "wigwag")
+# the move-left numbers repaint at most this often: they come at tracker rate, nobody reads
+# 60 numbers a second, and each repaint of the column's labels cost the GUI thread ~2 ms a
+# frame; a new view, mode or status and "view reached" (either way) paint at once
+GUIDE_HZ = 10.0
 
 
 class _Box(QWidget):
@@ -59,45 +66,69 @@ class GuidancePanel(_Box):
         self.note = QLabel("")
         self.note.setWordWrap(True)
         self.lay.addWidget(self.note)
+        self._painted_key, self._painted_at, self._waiting = None, float("-inf"), None
+        self._timer = QTimer(self)
+        self._timer.setSingleShot(True)
+        self._timer.timeout.connect(lambda: self._waiting is not None and self._paint(self._waiting))
         self.hide()
 
     def show_event(self, ev) -> None:
-        """Paint a GuidanceEvent (``mode`` "off": hide)."""
+        """Show a GuidanceEvent (``mode`` "off": hide): now, or the latest one when
+        1/GUIDE_HZ s have passed since the last paint (at once on a change of kind)."""
         if ev is None or ev.mode == "off":
-            self.hide()
+            self.clear()
             return
+        key = (ev.mode, ev.view, ev.status, ev.reached)
+        wait = self._painted_at + 1 / GUIDE_HZ - time.monotonic()
+        if key != self._painted_key or wait <= 0:
+            self._paint(ev)
+            return
+        self._waiting = ev
+        if not self._timer.isActive():
+            self._timer.start(max(1, int(wait * 1000)))
+
+    def clear(self) -> None:
+        """Hide, with nothing left to paint."""
+        self._timer.stop()
+        self._waiting, self._painted_key = None, None
+        self.hide()
+
+    def _paint(self, ev) -> None:
+        self._timer.stop()
+        self._waiting, self._painted_key, self._painted_at = None, (ev.mode, ev.view, ev.status, ev.reached), \
+            time.monotonic()
         self.show()
         name = VIEW_NAMES.get(ev.view, ev.view or "").upper()
-        self.title.setText(f"RETURN TO {name}" if ev.mode == "return" else f"C-ARM TO {name}")
+        set_text(self.title, f"RETURN TO {name}" if ev.mode == "return" else f"C-ARM TO {name}")
         if ev.status != "ok":
             for cells in self.rows.values():
                 for w in cells:
-                    w.setText("")
-            self.reached.setText("")
-            self.note.setText(ev.reason or ev.status)
+                    set_text(w, "")
+            set_text(self.reached, "")
+            set_text(self.note, ev.reason or ev.status)
             return
-        self.note.setText("")
+        set_text(self.note, "")
         by_joint = {d.joint: d for d in ev.deltas}
         for joint, (lab, val, hint) in self.rows.items():
             d = by_joint.get(joint)
             if d is None:
-                lab.setText("")
-                val.setText("")
-                hint.setText("")
+                set_text(lab, "")
+                set_text(val, "")
+                set_text(hint, "")
                 continue
             colour = "#9aa0a6" if d.reached else "#ffd479"
-            lab.setText(d.label)
+            set_text(lab, d.label)
             unit = "°" if d.unit == "deg" else f" {d.unit}"
-            val.setText(f"<span style='color:{colour}; font-weight:800'>"
-                        f"{'✓' if d.reached else f'{d.delta:+.1f}{unit}'}</span>")
-            hint.setText("" if d.reached else d.hint)
+            set_text(val, f"<span style='color:{colour}; font-weight:800'>"
+                          f"{'✓' if d.reached else f'{d.delta:+.1f}{unit}'}</span>")
+            set_text(hint, "" if d.reached else d.hint)
         if ev.reached:
-            self.reached.setText("VIEW REACHED")
-            self.reached.setStyleSheet(f"background: #009E73; color: white; font-weight: 800; border-radius: 6px;"
-                                       f" font-size: {int(round(30 * self.scale))}px; padding: 4px;")
+            set_text(self.reached, "VIEW REACHED")
+            set_style(self.reached, f"background: #009E73; color: white; font-weight: 800; border-radius: 6px;"
+                                    f" font-size: {int(round(30 * self.scale))}px; padding: 4px;")
         else:
-            self.reached.setText("")
-            self.reached.setStyleSheet("")
+            set_text(self.reached, "")
+            set_style(self.reached, "")
 
 
 class AssessmentPanel(_Box):
@@ -122,20 +153,20 @@ class AssessmentPanel(_Box):
         """Paint a live AssessmentEvent."""
         self.show()
         if ev.status != "ok":
-            self.values.setText(ev.reason or ev.status.replace("_", " "))
-            self.verdict.setText("")
-            self.verdict.setStyleSheet("")
+            set_text(self.values, ev.reason or ev.status.replace("_", " "))
+            set_text(self.verdict, "")
+            set_style(self.verdict, "")
             return
         d, n = ev.diameters_mm, ev.narrowest_depth_mm or {}
         rows = [f"Ø max {L} mm screw: <b>{d[L]:.1f} mm</b>" + (f" (narrowest at {n[L]:.0f} mm)" if L in n else "")
                 for L in sorted(d, key=float)]
         if getattr(ev, "plan_angle_deg", None) is not None:      # the engine's comparison with the plan
             rows.append(f"vs plan: <b>{ev.plan_angle_deg:.1f}°</b>, entry <b>{ev.plan_entry_mm:.1f} mm</b> away")
-        self.values.setText("<br>".join(rows))
+        set_text(self.values, "<br>".join(rows))
         colour, word = VERDICT.get(ev.verdict, ("#3c444f", (ev.verdict or "").upper()))
-        self.verdict.setText(f"{word} for a {ev.planned_diameter_mm:g} mm screw")
-        self.verdict.setStyleSheet(f"background: {colour}; color: white; font-weight: 800; border-radius: 6px;"
-                                   f" font-size: {int(round(26 * self.scale))}px; padding: 4px;")
+        set_text(self.verdict, f"{word} for a {ev.planned_diameter_mm:g} mm screw")
+        set_style(self.verdict, f"background: {colour}; color: white; font-weight: 800; border-radius: 6px;"
+                                f" font-size: {int(round(26 * self.scale))}px; padding: 4px;")
 
     def show_achieved(self, safe: dict | None) -> None:
         """The side's journaled predicted / achieved diameters (ProcedureState.safe_diameters)."""

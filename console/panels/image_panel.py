@@ -80,7 +80,8 @@ class ImagePanel(QFrame):
         self._user_levels = None
         self._state, self._compact, self._scale = "empty", False, 1.0
         self.glw.viewport().installEventFilter(self)
-        self._shape: tuple[int, int] | None = None
+        self._shape: tuple[int, int] | None = None          # the scene's pixel grid (H, W)
+        self._rect: tuple | None = None                      # the image's shape and the grid it covers
         self._labels = {k: self._text_item(k) for k in ("top", "bottom", "left", "right")}
         self._make_overlay_items()
         self.set_overlay(None)
@@ -193,18 +194,27 @@ class ImagePanel(QFrame):
             self.vb.addItem(it)
 
     # -- content -----------------------------------------------------------------------
-    def set_image(self, img: np.ndarray, levels=(0, 255)):
+    def set_image(self, img: np.ndarray, levels=(0, 255), extent: tuple[int, int] | None = None):
         """Show an (H, W) image (uint8 display values, or float with ``levels``); a window /
-        level the operator set on the histogram stays."""
+        level the operator set on the histogram stays. ``extent`` (H, W): the pixel grid the
+        image covers when it is a coarser rendering of the same field (the live preview while
+        the C-arm moves): the view, its zoom and the labels stay where they are."""
         h, w = img.shape[:2]
-        lv = self._user_levels or levels
+        H, W = extent or (h, w)
+        lv = tuple(float(x) for x in (self._user_levels or levels))
         self.image_item.setImage(img, levels=lv, autoLevels=False)
-        self._programmatic(self.hist.setLevels, *lv)   # the strip's region sets the levels too: in step now
+        # the strip's region sets the levels too: keep it in step, but touch it (and the view's
+        # geometry below) only on a change: each touch repaints the strip and re-lays the view,
+        # at the live preview's 30-60 frames a second
+        if tuple(float(x) for x in self.hist.getLevels()) != lv:
+            self._programmatic(self.hist.setLevels, *lv)
         self._hist_due()
-        self.image_item.setRect(QRectF(-0.5, -0.5, w, h))
-        if self._shape != (h, w):
-            self._shape = (h, w)
-            self.vb.setRange(QRectF(-0.5, -0.5, w, h), padding=0.02)
+        if self._rect != (h, w, H, W):
+            self._rect = (h, w, H, W)
+            self.image_item.setRect(QRectF(-0.5, -0.5, W, H))
+        if self._shape != (H, W):
+            self._shape = (H, W)
+            self.vb.setRange(QRectF(-0.5, -0.5, W, H), padding=0.02)
             self._place_labels()
 
     def _hist_due(self) -> None:
@@ -248,7 +258,9 @@ class ImagePanel(QFrame):
 
     def set_orientation(self, labels: dict | None):
         for k, t in self._labels.items():
-            t.setText(labels.get(k, "") if labels else "")
+            text = labels.get(k, "") if labels else ""
+            if text != t.toPlainText():          # unchanged text: no re-layout, no repaint
+                t.setText(text)
 
     def orientation(self) -> dict:
         return {k: t.toPlainText() for k, t in self._labels.items()}

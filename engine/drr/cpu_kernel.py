@@ -207,7 +207,7 @@ def _line(u, v, G, kinv):
     return G[0, 3] - G[2, 3] * da, da, G[1, 3] - G[2, 3] * db, db
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _tile_bone_runs(occ, G, kinv, u0, u1, v0, v1, runs):
     """Plane intervals [start, end) where some ray of the tile (pixels u0..u1, v0..v1) may
     see bone: the tile's rays cross each plane inside the quadrilateral of its corner
@@ -357,7 +357,7 @@ def neglog_lookup(paths, table, soft_max, bone_max, out):
             out[v, u] = t0 + fy * (t1 - t0)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, nogil=True)
 def count_samples(na, nb, P, G, kinv, H, W):
     """Number of plane samples the kernels take for this view (for samples/s)."""
     rows = np.zeros(H, np.int64)

@@ -130,7 +130,7 @@ def index_to_layout(main_axis: int, n: int, n_planes: int) -> np.ndarray:
 
 # -- builders ------------------------------------------------------------------------
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, nogil=True)
 def _fill_mono(hu, start, count, w, mu_water, out):
     na, nb, nq = hu.shape
     P = out.shape[2]
@@ -147,7 +147,7 @@ def _fill_mono(hu, start, count, w, mu_water, out):
     _pad_edges(out)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, nogil=True)
 def _pad_edges(out):
     na2, nb2, P = out.shape
     for a in numba.prange(1, na2 - 1):
@@ -171,7 +171,7 @@ def _material(h, lab, use_labels, air_below, bone_from):
     return 1
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, nogil=True)
 def _fill_poly(hu, labels, use_labels, air_below, bone_from, slope, icpt, air_as_soft,
                start, count, w, soft, bone):
     na, nb, nq = hu.shape
@@ -199,7 +199,7 @@ def _fill_poly(hu, labels, use_labels, air_below, bone_from, slope, icpt, air_as
     _pad_edges(bone)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, nogil=True)
 def _occupancy(field, brick_ab, brick_z, occ):
     na, nb, P = field.shape
     for a in numba.prange(na):

@@ -41,7 +41,7 @@ def _trilinear(vol, x, y, z, c):
     return c0 * (1 - fz) + c1 * fz
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, nogil=True)
 def _render(vol, M, kinv, step, out):
     H, W, C = out.shape
     n = vol.shape

@@ -137,3 +137,30 @@ def test_a_window_level_the_operator_set_stays_for_the_next_image(panel, qtbot):
     assert tuple(float(v) for v in panel.image_item.levels) == (60.0, 120.0)
     panel.reset_view()
     assert panel._user_levels is None
+
+
+def test_a_coarse_frame_covers_the_full_frames_field_and_keeps_the_zoom(panel, qtbot):
+    """The live preview alternates full (64²) and coarse (32²) frames of the same field: a
+    coarse pixel's centre is drawn where the full frame's 2×2 pixels it stands for are, the
+    labels stay, and a zoom the operator chose survives the alternation."""
+    full = np.zeros((64, 64), np.uint8)
+    full[40:42, 10:12] = 255                    # the 2×2 block a coarse pixel (5, 20) stands for
+    coarse = np.zeros((32, 32), np.uint8)
+    coarse[20, 5] = 255
+    panel.set_image(full, extent=(64, 64))
+    panel.set_orientation({"top": "S", "bottom": "I", "left": "R", "right": "L"})
+    label_pos = panel._labels["right"].pos()
+    panel.vb.setRange(xRange=(0, 32), yRange=(20, 52), padding=0)          # the operator zooms in
+    qtbot.wait(50)
+    zoomed = panel.vb.viewRange()
+    for img in (coarse, full, coarse):
+        panel.set_image(img, extent=(64, 64))
+        qtbot.wait(30)
+        assert np.allclose(panel.vb.viewRange(), zoomed)                   # still zoomed in
+        assert panel._labels["right"].pos() == label_pos
+    grab = qimage_to_array(panel.glw.grab().toImage())[..., 0].astype(float)
+    # the coarse pixel (5, 20) spans full-frame pixels u 10..11, v 40..41: its centre (10.5, 40.5)
+    x, y = np.round(screen_pos(panel, 10.5, 40.5)).astype(int)
+    assert grab[y, x] > 200
+    x, y = np.round(screen_pos(panel, 5.0, 20.0)).astype(int)              # where it would sit unscaled
+    assert grab[y, x] < 50

@@ -10,7 +10,8 @@ def _doc(mono256=12.0, poly512=70.0, p95=40.0, block=50.0):
            for (m, s, v, e) in (("mono", 256, mono256, 0.05), ("poly", 256, 20.0, None),
                                 ("mono", 512, 80.0, 0.2), ("poly", 512, poly512, None))]
     return {"cts": [{"name": "grid", "backend": "cpu", "results": res, "poly_over_mono": {"256": 1.6, "512": 0.875}}],
-            "preview_latency": {"fps_moving": 29.0, "latency_ms_p50": 20.0, "latency_ms_p95": p95},
+            "preview_latency": {"fps_moving": 29.0, "latency_ms_p50": 20.0, "latency_ms_p95": p95,
+                                "requests_per_s": 57.4},
             "gui": {"max_block_ms": block, "preview_fps": 31.0},
             "first_preview": {"shape": [512, 512, 133], "first_preview_after_ct_s": 0.9},
             "memory": {"peak_rss_mb": 1500.0}, "trials": {}}
@@ -25,6 +26,8 @@ def test_each_row_is_judged_against_its_bar():
     worst = rows["DRR error vs 0.25 mm reference (worst)"]
     assert worst["value"] == 0.2 and worst["pass"] is False               # the worst of 0.05 and 0.2
     assert rows["preview fps during motion (engine)"]["pass"] is False    # 29 < 30
+    assert rows["preview fps during motion (engine)"]["note"] == "the sweep asked for 57 frames/s"
+    assert rows["preview fps in the console during motion"]["note"] == ""   # an older result: not known
     assert rows["tracking → preview latency p95"]["pass"] is True
     assert rows["GUI thread's longest block (console, software OpenGL)"]["pass"] is False   # 50 > 33
     assert rows["first preview after the CT is read (512×512×133)"]["pass"] is True
@@ -79,3 +82,23 @@ def test_table_only_rereads_the_trials_into_the_last_full_document(tmp_path, cap
     again = json.loads((tmp_path / "bench_full.json").read_text())
     assert again["trials"]["kill_resume"]["trials"] == 20 and again["table"]
     assert (tmp_path / "bench_full.md").read_text().startswith("| measure | value | bar | met |")
+
+
+def test_the_benchmarks_sweep_moves_at_constant_speed_within_its_range():
+    from types import SimpleNamespace
+
+    from engine.bench_latency import SWEEP_ANGULAR_DEG_S, SWEEP_ORBITAL_DEG_S, hunting_sweep
+
+    base = SimpleNamespace(orbital=5.0, angular=-3.0, lift=100.0, wigwag=0.0, inout=10.0)
+    dt = 1 / 60
+    js = [hunting_sweep(base, i * dt) for i in range(60 * 8)]
+    orb = [j["orbital"] - 5.0 for j in js]
+    ang = [j["angular"] + 3.0 for j in js]
+    assert orb[0] == 0.0 and ang[0] == 0.0
+    assert max(orb) <= 10.0 + 1e-9 and min(orb) >= -10.0 - 1e-9 and max(orb) > 9.5 and min(orb) < -9.5
+    assert max(ang) <= 12.0 + 1e-9 and min(ang) >= -12.0 - 1e-9
+    # hand: 25°/s and 15°/s at 60 Hz are 0.4167° and 0.25° per update, except across a turn
+    steps = [abs(b - a) for a, b in zip(orb, orb[1:])]
+    assert sum(abs(x - 25.0 * dt) < 1e-9 for x in steps) >= len(steps) - 10
+    assert max(steps) <= 25.0 * dt + 1e-9 and SWEEP_ORBITAL_DEG_S == 25.0 and SWEEP_ANGULAR_DEG_S == 15.0
+    assert all(j["lift"] == 100.0 and j["inout"] == 10.0 and j["wigwag"] == 0.0 for j in js)
