@@ -140,7 +140,7 @@ guidance:                   # target C-arm poses for AP, inlet, teardrop; the mo
   T_S_Base: null            # C-arm base in the tracker frame; null: the simulated OR's (sim) or a reference pose
   target_view_drr: true     # render the target view's DRR beside the live preview
 
-threads: {numba: 2, torch: 1, background_nice: 5}   # workers yield the cores to the GUI (Linux nice)
+threads: {numba: 2, torch: 1, background_nice: 15}   # workers yield the cores to the GUI (Linux nice)
 
 ui:                         # the console's drawing budget (software OpenGL is slow without a GPU)
   view3d_max_hz: 3.0        # the 3D view redraws at most this often while things move

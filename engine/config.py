@@ -434,7 +434,7 @@ class Threads:
     torch: Annotated[int, Range(1, 256)] = 1
     # render, assessment, planning and registration workers run this much nicer than the GUI
     # and tracking threads (Linux; engine/thread_priority.py); 0 keeps them equal
-    background_nice: Annotated[int, Range(0, 19)] = 5
+    background_nice: Annotated[int, Range(0, 19)] = 15
 
 
 @dataclass(frozen=True)

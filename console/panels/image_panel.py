@@ -73,7 +73,6 @@ class ImagePanel(QFrame):
         self.image_item.sigImageChanged.disconnect(self.hist.imageChanged)
         self._hist_timer = QTimer(self)
         self._hist_timer.setSingleShot(True)
-        self._hist_timer.setInterval(int(1000 / HIST_HZ))
         self._hist_timer.timeout.connect(self._hist_tick)
         self._hist_dirty = False
         self._setting = False
@@ -139,14 +138,16 @@ class ImagePanel(QFrame):
             self.title.setStyleSheet(f"font-size: {size}px; font-weight: 800;")
 
     def _style(self) -> None:
-        """Border, type sizes: style sheets re-style the widget tree, so only when they change."""
+        """Border, type sizes: style sheets re-style the widget tree, so only when they
+        change, and the type only when the scale does (a new shot changes the border alone)."""
         k = self._scale * (0.55 if self._compact else 1.0)
-        key = (self._state, round(k, 3))
-        if key == getattr(self, "_styled", None):
+        if self._state != getattr(self, "_styled_state", None):
+            self._styled_state = self._state
+            self.setStyleSheet(f"ImagePanel {{ border: {STATE_BORDERS.get(self._state, STATE_BORDERS['empty'])};"
+                               " border-radius: 6px; }")
+        if round(k, 3) == getattr(self, "_styled_k", None):
             return
-        self._styled = key
-        self.setStyleSheet(f"ImagePanel {{ border: {STATE_BORDERS.get(self._state, STATE_BORDERS['empty'])};"
-                           " border-radius: 6px; }")
+        self._styled_k = round(k, 3)
         self._fit_title()
         self.info.setStyleSheet(f"color: #b8bdc3; font-size: {int(round(20 * k))}px;")
         self.banner.setStyleSheet(f"font-size: {max(11, int(round(22 * k)))}px; padding: {int(round(6 * k))}px;")
@@ -218,13 +219,12 @@ class ImagePanel(QFrame):
             self._place_labels()
 
     def _hist_due(self) -> None:
-        """The histogram now if none was drawn in the last 1/HIST_HZ s, else when that ends."""
-        if self._hist_timer.isActive():
-            self._hist_dirty = True
-            return
-        self._hist_dirty = False
-        self._programmatic(self.hist.imageChanged, autoLevel=False)
-        self._hist_timer.start()
+        """The histogram in the next event-loop turn (not the one that paints the new image:
+        a 768² shot's histogram and its first paint in one turn froze the GUI ~25 ms) if none
+        was drawn in the last 1/HIST_HZ s, else when that ends."""
+        self._hist_dirty = True
+        if not self._hist_timer.isActive():
+            self._hist_timer.start(0)
 
     def _programmatic(self, fn, *args, **kw) -> None:
         """Call ``fn`` without taking the strip's region for a window/level the operator set."""
@@ -236,7 +236,9 @@ class ImagePanel(QFrame):
 
     def _hist_tick(self) -> None:
         if self._hist_dirty:
-            self._hist_due()
+            self._hist_dirty = False
+            self._programmatic(self.hist.imageChanged, autoLevel=False)
+            self._hist_timer.start(int(1000 / HIST_HZ))     # the next one no sooner than this
 
     def clear_image(self):
         self.image_item.clear()

@@ -86,8 +86,9 @@ def test_orientation_labels_and_banner(panel):
 
 
 def test_the_histogram_follows_a_live_image_at_most_hist_hz_and_ends_on_the_last(panel, qtbot):
-    """A live preview changes 30 times a second: the window/level strip's histogram is
-    recomputed at most HIST_HZ times a second, and always ends on the image shown last."""
+    """A live preview changes 30-60 times a second: the window/level strip's histogram is
+    recomputed at most HIST_HZ times a second, never in the event-loop turn that paints a
+    new image, and always ends on the image shown last."""
     from console.panels import image_panel as ip
 
     calls = []
@@ -96,7 +97,8 @@ def test_the_histogram_follows_a_live_image_at_most_hist_hz_and_ends_on_the_last
     dark = np.full((64, 64), 20, np.uint8)
     bright = np.full((64, 64), 230, np.uint8)
     panel.set_image(dark)
-    assert len(calls) == 1                              # the first image: at once
+    assert len(calls) == 0                              # not in the turn that paints the image ...
+    qtbot.waitUntil(lambda: len(calls) == 1, timeout=500)     # ... but in the next
 
     def peak():
         x, y = panel.hist.plot.getData()
