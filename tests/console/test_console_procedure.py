@@ -18,6 +18,7 @@ from engine.ct.phantom import build_phantom, view_direction, view_target
 from engine.ct.source import LoadedCT
 from engine.ct.volume import Volume
 from engine.stack import build_stack
+from tests.running_console import running_console
 
 ROOT = Path(__file__).resolve().parents[2]
 BEAD_S_MM = 70.0            # the bead sits 70 mm ahead of the cannula tip, on its axis
@@ -384,16 +385,9 @@ def test_resumed_session_shows_its_accepted_shots_again(qtbot, tmp_path, phantom
 def test_a_restarted_stack_has_one_controller_on_the_buttons(qtbot, tmp_path, phantom):
     """reconfigure (a calibration accepted) restarts the stack on the same session: the old
     controller must let go of the window's buttons, or a click would act twice."""
-    from console.app import ConsoleApp
-
     vol, plans = phantom
     cfg = console_config(tmp_path)
-    make_app()
-    capp = ConsoleApp(cfg, session_folder=tmp_path / "s", ct=LoadedCT(vol, plans, "phantom 2 mm"))
-    qtbot.addWidget(capp.win)
-    capp.start()
-    try:
-        assert capp.wait_until_running(60)
+    with running_console(qtbot, cfg, tmp_path / "s", LoadedCT(vol, plans, "phantom 2 mm")) as capp:
         first = capp.stack
         capp.reconfigure(cfg)
         assert capp.stack is not first and capp.stack.session.folder == tmp_path / "s"
@@ -404,7 +398,3 @@ def test_a_restarted_stack_has_one_controller_on_the_buttons(qtbot, tmp_path, ph
         journal = (tmp_path / "s" / "journal.jsonl").read_text().splitlines()
         actions = [line for line in journal if '"select_side"' in line]
         assert len(actions) == 1 and any('"resumed"' in line for line in journal)
-    finally:
-        capp.win.close()
-        capp.shutdown()
-        capp.win.view3d.close_vtk()

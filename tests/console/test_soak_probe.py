@@ -11,9 +11,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from console.app import make_app
 from engine.ct.phantom import build_phantom
 from engine.ct.source import LoadedCT
+from tests.running_console import running_console
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -30,7 +30,6 @@ def soak_module():
 
 
 def test_the_queue_probe_reads_a_running_console(qtbot, tmp_path):
-    from console.app import ConsoleApp
     from engine.config import load_config
 
     soak = soak_module()
@@ -39,12 +38,7 @@ def test_the_queue_probe_reads_a_running_console(qtbot, tmp_path):
                               xray=dataclasses.replace(cfg.xray, image_px=256),
                               drr=dataclasses.replace(cfg.drr, preview_px=128))
     vol, plans = build_phantom(2.0)
-    make_app()
-    capp = ConsoleApp(cfg, session_folder=tmp_path / "s", ct=LoadedCT(vol, plans, "phantom 2 mm"))
-    qtbot.addWidget(capp.win)
-    capp.start()
-    try:
-        assert capp.wait_until_running(60)
+    with running_console(qtbot, cfg, tmp_path / "s", LoadedCT(vol, plans, "phantom 2 mm")) as capp:
         first = soak.sample(capp, 0.0, 0)         # at once: maybe before the tracker's first sample
         assert first["tracking_received"] >= 0 and first["shots"] == 0
         capp.stack.procedure.do("select_side", "left")
@@ -56,10 +50,6 @@ def test_the_queue_probe_reads_a_running_console(qtbot, tmp_path):
         assert set(q) == {"bridge", "procedure", "engine_results", "tracker_pending"}
         assert q["procedure"] == 0 and all(isinstance(v, int) and v >= 0 for v in q.values())
         assert soak.rss_mb() > 50 and soak.native_threads() >= 4
-    finally:
-        capp.win.close()
-        capp.shutdown()
-        capp.win.view3d.close_vtk()
 
 
 def samples(per_shot_mb=0.0, drift_mb=0.0, fds=20):
