@@ -24,8 +24,9 @@ import sys
 
 from engine.cli import UsageError, non_negative
 
+# the bars of DESIGN.md "Quality bars" (and of bench --full's table), not looser ones
 TARGETS = {"mono_256_ms": 35.0, "mono_512_ms": 110.0, "rel_rms_percent": 0.1,
-           "poly_over_mono": 1.8, "peak_rss_mb": 2048.0, "latency_ms_p95": 100.0,
+           "poly_over_mono": 1.4, "peak_rss_mb": 2048.0, "latency_ms_p95": 50.0,
            "gui_max_block_ms": 33.0}
 
 
