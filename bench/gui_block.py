@@ -5,7 +5,9 @@ the way an assistant swings it to a view (``engine.bench_latency.hunting_sweep``
 updates; fast enough that nearly every update asks for a new preview frame) for
 ``--seconds``, while a 10 ms timer on the GUI thread records the longest gap between its
 ticks (``GuiBlockMeter``). Captures one shot half-way so the shot's path is exercised too.
-Prints one JSON object: the block, the preview frames shown and asked for per second.
+``--phase align`` measures the alignment instead: the three views accepted, the cannula moved
+by hand with its trajectory redrawn live on all three. Prints one JSON object: the block, the
+preview frames shown and asked for per second, the overlay updates received.
 
     xvfb-run -a python bench/gui_block.py --seconds 30
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -48,10 +51,28 @@ def close_console(app, capp) -> None:
     capp.win.view3d.close_vtk()
 
 
+def accept_views(app, stack) -> None:
+    """AP, inlet and teardrop of the left side captured and accepted at their views."""
+    from engine.ct.phantom import view_direction, view_target
+
+    for view in ("ap", "inlet", "teardrop"):
+        stack.sim_or.aim_carm(view_direction(view, "left"), view_target(view, "left"))
+        for action in ("capture", "accept"):
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.0:        # the tracker sees the C-arm at rest
+                app.processEvents()
+                time.sleep(0.005)
+            stack.procedure.do(action)
+            stack.procedure.wait_until_idle(30)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--config", default=str(ROOT / "config" / "default.yaml"))
+    ap.add_argument("--phase", choices=("hunt", "align"), default="hunt",
+                    help="hunt: the C-arm swept, a shot half-way (default); align: AP, inlet and teardrop "
+                         "accepted first, then the cannula moved by hand with its trajectory live on all three")
     args = ap.parse_args()
     from engine.bench_latency import hunting_sweep
     from engine.ct.phantom import view_direction, view_target
@@ -63,6 +84,8 @@ def main() -> int:
         return 1
     c, stack = capp.controller, capp.stack
     stack.procedure.do("select_side", "left")
+    if args.phase == "align":
+        accept_views(app, stack)
     base = stack.sim_or.aim_carm(view_direction("ap"), view_target("ap"))
     # warm up: the first renders build the DRR layouts, the bone surface arrives and the
     # start-up's objects are frozen out of the collector (console/gui_gc.py); not measured
@@ -76,20 +99,25 @@ def main() -> int:
     c.block_meter.reset()
     app._xg_gc.longest_ms = 0.0
     cpu0 = time.thread_time()          # the GUI thread's own CPU time (less load-dependent)
-    frames0, asked0 = c.frames, len(asked)
+    frames0, asked0, overlays0 = c.frames, len(asked), c.overlay_events
     t0 = time.monotonic()
     next_move = t0
     shot = False
     while (t := time.monotonic() - t0) < args.seconds:
         if time.monotonic() >= next_move:
-            stack.sim_or.set_carm(**hunting_sweep(base, t))
+            if args.phase == "align":         # a hand aligning the cannula: a few degrees, a few mm
+                stack.sim.place_cannula("left", 35 + 3 * math.sin(1.3 * t), 25 + 3 * math.sin(0.9 * t),
+                                        depth=-40 + 10 * math.sin(0.7 * t))
+            else:
+                stack.sim_or.set_carm(**hunting_sweep(base, t))
             next_move += 1 / 60
-        if not shot and t > args.seconds / 2:
+        if args.phase == "hunt" and not shot and t > args.seconds / 2:
             stack.procedure.do("capture")
             shot = True
         app.processEvents()
         time.sleep(0.002)
-    out = {"seconds": args.seconds, "max_block_ms": c.block_meter.max_block_s * 1e3,
+    out = {"seconds": args.seconds, "phase": args.phase, "max_block_ms": c.block_meter.max_block_s * 1e3,
+           "overlay_events": c.overlay_events - overlays0,
            "preview_frames": c.frames - frames0, "preview_fps": (c.frames - frames0) / args.seconds,
            "preview_requests_per_s": (len(asked) - asked0) / args.seconds,
            "bridge_coalesced": c.bridge.dropped_stale,

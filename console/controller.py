@@ -33,6 +33,7 @@ CANNULA_REDRAW_MM, CANNULA_REDRAW_DEG = 1.0, 0.5   # 3D cannula redrawn beyond t
 # numbers that change with every frame (fps, render time, latency, the tracker's clock) are
 # written at most this often: readable, and not a label re-layout 30-60 times a second
 READOUT_HZ = 4.0
+OVERLAY_HZ = 30.0    # the live trajectory on the shots repaints at most this often (the latest always)
 SLIDERS_HZ = 10.0    # the demo dock's C-arm sliders follow a scripted move this often (tracking events keep coming)
 STATE_COLORS = {"ok": "#5fd37a", "stale": "#e8b03a", "lost": "#ff5a5a"}
 UNREGISTERED = "CT not registered to the patient marker: no DRR preview, no CT in 3D"
@@ -94,6 +95,11 @@ class ConsoleController(QObject):
         self.side_mismatch: str | None = None
         self.overlays: OverlayEvent | None = None
         self.frames = 0
+        self.overlay_events = 0           # OverlayEvents received (the benchmarks' count)
+        self._overlay_painted_at = float("-inf")
+        self._overlay_timer = QTimer(self)
+        self._overlay_timer.setSingleShot(True)
+        self._overlay_timer.timeout.connect(self._paint_overlays)
         self.registered = bool(stack.registration.get().known)     # RegistrationEvent keeps it
         self._fps_t0, self._fps_n, self.fps = time.perf_counter(), 0, 0.0
         self._last_3d = self._last_tool_3d = 0.0
@@ -436,10 +442,20 @@ class ConsoleController(QObject):
         self.win.side_warning.say(ev.warning, "warn")
 
     def on_overlays(self, ev: OverlayEvent):
+        """The live trajectory on the shots: painted at once, or — within 1/OVERLAY_HZ s of the
+        last paint — the latest one when that interval ends (OverlayEvents come at tracker
+        rate; each paint redraws up to four large shot panels)."""
         self.overlays = ev
-        self._paint_overlays()
+        self.overlay_events += 1
+        wait = self._overlay_painted_at + 1 / OVERLAY_HZ - time.perf_counter()
+        if wait <= 0:
+            self._paint_overlays()
+        elif not self._overlay_timer.isActive():
+            self._overlay_timer.start(max(1, int(wait * 1000)))
 
     def _paint_overlays(self):
+        self._overlay_timer.stop()
+        self._overlay_painted_at = time.perf_counter()
         ev = self.overlays
         colour = getattr(ev, "colour", None) if ev is not None else None
         panels = [(self.win.shot_panels[k], self.shown[k]) for k, _ in SHOT_VIEWS]

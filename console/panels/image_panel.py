@@ -280,6 +280,8 @@ class ImagePanel(QFrame):
             self.axis_item.setPen(pg.mkPen(rgb, width=3))
             self.ticks_item.setPen(pg.mkPen(rgb, width=2))
         show = bool(ov is not None and ov.visible)
+        if not show and not self.axis_item.isVisible():
+            return                                # hidden already: nothing to repaint
         for it in (self.axis_item, self.ticks_item, self.tip_item, *self.screw_items.values(),
                    *self.screw_texts.values()):
             it.setVisible(show)

@@ -398,3 +398,39 @@ def test_a_restarted_stack_has_one_controller_on_the_buttons(qtbot, tmp_path, ph
         journal = (tmp_path / "s" / "journal.jsonl").read_text().splitlines()
         actions = [line for line in journal if '"select_side"' in line]
         assert len(actions) == 1 and any('"resumed"' in line for line in journal)
+
+
+def test_overlays_repaint_at_most_overlay_hz_and_end_on_the_latest(console, qtbot):
+    """OverlayEvents come at tracker rate; the shots' trajectory is repainted at most
+    OVERLAY_HZ times a second, always ending on the latest event."""
+    from console import controller as cc
+    from engine.augmentation import TrajectoryOverlay
+    from engine.procedure_events import OverlayEvent
+
+    c = console
+    qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
+    c.settle()
+    c.aim("ap", "left")
+    c.click("capture")
+    c.click("accept")
+    sid = c.ctl.state.accepted["left"]["ap"]
+    for u in c.ctl._unsub:                       # only the events this test sends from now on
+        u()
+    c.ctl._unsub = []
+
+    def ev(x):
+        axis = np.column_stack([np.linspace(x, x + 50, 10), np.full(10, 100.0)])
+        ov = TrajectoryOverlay(tip=axis[0], axis=axis, axis_s=np.linspace(0, 50, 10), ticks_s=np.array([10.0]),
+                               ticks_uv=axis[2:3], ticks_normal=np.array([[0.0, 1.0]]), screw_ends={}, visible=True)
+        return OverlayEvent(t=0.0, overlays={sid: ov}, hidden={}, tool_state="ok")
+
+    def drawn_x():
+        return float(c.win.shot_panels["ap"].axis_item.getData()[0][0])
+
+    qtbot.wait(int(2000 / cc.OVERLAY_HZ))
+    c.ctl.on_overlays(ev(10.0))
+    assert drawn_x() == 10.0                      # the first: at once
+    for x in (20.0, 30.0, 40.0):                  # within the interval: held ...
+        c.ctl.on_overlays(ev(x))
+    assert drawn_x() == 10.0
+    qtbot.waitUntil(lambda: drawn_x() == 40.0, timeout=int(3000 / cc.OVERLAY_HZ))   # ... then the latest
