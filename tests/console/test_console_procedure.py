@@ -427,7 +427,8 @@ def test_overlays_repaint_at_most_overlay_hz_and_end_on_the_latest(console, qtbo
     def drawn_x():
         return float(c.win.shot_panels["ap"].axis_item.getData()[0][0])
 
-    qtbot.wait(int(2000 / cc.OVERLAY_HZ))
+    qtbot.wait(300)                               # what was posted before is delivered and painted
+    qtbot.wait(int(3000 / cc.OVERLAY_HZ))         # and the last paint is older than the interval
     c.ctl.on_overlays(ev(10.0))
     assert drawn_x() == 10.0                      # the first: at once
     for x in (20.0, 30.0, 40.0):                  # within the interval: held ...
