@@ -165,6 +165,7 @@ class ConsoleController(QObject):
         self._links = []
         self.planning.detach()
         self.block_meter._timer.stop()
+        self._overlay_timer.stop()        # a held overlay of this stack must not paint over the next one's
 
     # -- operator actions ---------------------------------------------------------------
     def on_action(self, name: str):

@@ -22,7 +22,7 @@ VERDICT = {"ok": ("#009E73", "OK"), "tight": ("#E69F00", "TIGHT"), "breach": ("#
 JOINT_ORDER = ("orbital", "angular", "lift", "inout", "wigwag")
 # the move-left numbers repaint at most this often: they come at tracker rate, nobody reads
 # 60 numbers a second, and each repaint of the column's labels cost the GUI thread ~2 ms a
-# frame; a new view, mode or status and "view reached" (either way) paint at once
+# frame; a new side, view, mode or status and "view reached" (either way) paint at once
 GUIDE_HZ = 10.0
 
 
@@ -78,7 +78,7 @@ class GuidancePanel(_Box):
         if ev is None or ev.mode == "off":
             self.clear()
             return
-        key = (ev.mode, ev.view, ev.status, ev.reached)
+        key = (ev.side, ev.mode, ev.view, ev.status, ev.reached)
         wait = self._painted_at + 1 / GUIDE_HZ - time.monotonic()
         if key != self._painted_key or wait <= 0:
             self._paint(ev)
@@ -95,8 +95,8 @@ class GuidancePanel(_Box):
 
     def _paint(self, ev) -> None:
         self._timer.stop()
-        self._waiting, self._painted_key, self._painted_at = None, (ev.mode, ev.view, ev.status, ev.reached), \
-            time.monotonic()
+        self._waiting, self._painted_at = None, time.monotonic()
+        self._painted_key = (ev.side, ev.mode, ev.view, ev.status, ev.reached)
         self.show()
         name = VIEW_NAMES.get(ev.view, ev.view or "").upper()
         set_text(self.title, f"RETURN TO {name}" if ev.mode == "return" else f"C-ARM TO {name}")

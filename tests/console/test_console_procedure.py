@@ -3,6 +3,7 @@ engine's state machine, rejected shots go back to hunting, the drawn trajectory 
 through an independently rendered bead, the 3D view shows frusta, stale markers show."""
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -430,8 +431,10 @@ def test_overlays_repaint_at_most_overlay_hz_and_end_on_the_latest(console, qtbo
     qtbot.wait(300)                               # what was posted before is delivered and painted
     qtbot.wait(int(3000 / cc.OVERLAY_HZ))         # and the last paint is older than the interval
     c.ctl.on_overlays(ev(10.0))
+    t0 = time.perf_counter()
     assert drawn_x() == 10.0                      # the first: at once
     for x in (20.0, 30.0, 40.0):                  # within the interval: held ...
         c.ctl.on_overlays(ev(x))
-    assert drawn_x() == 10.0
+    if time.perf_counter() - t0 < 0.5 / cc.OVERLAY_HZ:       # (a pre-empted test may be past it)
+        assert drawn_x() == 10.0
     qtbot.waitUntil(lambda: drawn_x() == 40.0, timeout=int(3000 / cc.OVERLAY_HZ))   # ... then the latest

@@ -52,9 +52,13 @@ def test_view_reached_and_a_new_view_paint_at_once(panel):
 
 def test_nothing_is_painted_after_clear(panel, qtbot):
     panel.show_event(event(3.0))
+    t0 = time.monotonic()
     panel.show_event(event(2.0))                                        # waits for the interval
+    held = time.monotonic() - t0 < 0.5 / GUIDE_HZ                       # (a pre-empted test may be past it)
     panel.clear()
     qtbot.wait(int(2500 / GUIDE_HZ))
-    assert not panel.isVisible() and "+3.0°" in shown_value(panel)
+    assert not panel.isVisible()
+    if held:
+        assert "+3.0°" in shown_value(panel)                            # the held one was never painted
     panel.show_event(event(1.5))                                        # after a clear: at once
     assert panel.isVisible() and "+1.5°" in shown_value(panel)

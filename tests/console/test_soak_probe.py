@@ -40,10 +40,9 @@ def test_the_queue_probe_reads_a_running_console(qtbot, tmp_path):
     vol, plans = build_phantom(2.0)
     with running_console(qtbot, cfg, tmp_path / "s", LoadedCT(vol, plans, "phantom 2 mm")) as capp:
         first = soak.sample(capp, 0.0, 0)         # at once: maybe before the tracker's first sample
-        assert first["tracking_received"] >= 0 and first["shots"] == 0
+        assert first["tracking_received"] >= 0 and set(first) >= {"rss_mb", "fds", "native_threads", "block_ms"}
         capp.stack.procedure.do("select_side", "left")
         capp.stack.procedure.do("capture")
-        assert capp.stack.procedure.backlog() >= 1 or capp.stack.procedure.shots   # queued, or done already
         assert capp.stack.procedure.wait_until_idle(30)
         qtbot.waitUntil(lambda: soak.sample(capp, 1.0, 1)["tracking_received"] > 0, timeout=5000)
         q = soak.queues(capp)

@@ -41,6 +41,29 @@ def test_a_background_thread_and_its_children_are_lowered_and_the_caller_is_not(
     assert tp.thread_nice() == base                     # the calling (GUI) thread is as it was
 
 
+def test_a_worker_started_by_a_background_worker_lands_at_the_same_level_not_lower():
+    """The X-ray registration's worker is started by the (lowered) procedure thread: it runs
+    at the background level, not ``nice`` below it again."""
+    base = tp.thread_nice()
+    tp.configure(4)
+    seen = {}
+
+    def inner():
+        seen["applied"] = tp.background()
+        seen["inner"] = tp.thread_nice()
+
+    def outer():
+        tp.background()
+        t = threading.Thread(target=inner)
+        t.start()
+        t.join()
+
+    t = threading.Thread(target=outer)
+    t.start()
+    t.join()
+    assert seen == {"applied": min(19, base + 4) - base, "inner": min(19, base + 4)}
+
+
 def test_nice_zero_changes_nothing():
     base = tp.thread_nice()
     tp.configure(0)
