@@ -79,6 +79,11 @@ class Console:
         st = self.stack.procedure.state()
         self.qtbot.waitUntil(lambda: self.ctl.state is not None and self.ctl.state.t >= st.t, timeout=5000)
 
+    def select_side(self, side):
+        """Click the side's button, as a person does, and wait for its state."""
+        self.qtbot.mouseClick(self.win.workflow_bar.side_buttons[side], Qt.MouseButton.LeftButton)
+        self.settle()
+
     def answer(self, answer):
         """Click one of the confirm bar's answers (the question must be showing)."""
         bar = self.win.confirm_bar
@@ -115,8 +120,7 @@ def bar_matches_engine(c: Console):
 
 def test_a_whole_side_by_clicks(console, qtbot):
     c = console
-    qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
-    c.settle()
+    c.select_side("left")
     assert c.ctl.state.side == "left" and c.ctl.state.step == "ap"
     assert c.enabled() == {"capture"}                        # nothing to accept yet
     bar_matches_engine(c)
@@ -149,8 +153,7 @@ def test_a_whole_side_by_clicks(console, qtbot):
     assert px.reshape(-1, 3).std(0).max() > 10
     assert c.win.shot_panels["teardrop"].title.text() == "ACCEPTED TEARDROP · LEFT"
     # the right side: the shared AP and inlet are shown for it, and never labelled LEFT there
-    qtbot.mouseClick(c.win.workflow_bar.side_buttons["right"], Qt.MouseButton.LeftButton)
-    c.settle()
+    c.select_side("right")
     assert c.ctl.state.side == "right" and not c.win.confirm_bar.isVisible()
     for view in ("ap", "inlet"):
         assert c.win.shot_panels[view].title.text() == f"ACCEPTED {view.upper()} · BOTH SIDES"
@@ -159,8 +162,7 @@ def test_a_whole_side_by_clicks(console, qtbot):
 
 def test_rejected_shot_returns_to_hunting_and_is_counted(console, qtbot):
     c = console
-    qtbot.mouseClick(c.win.workflow_bar.side_buttons["right"], Qt.MouseButton.LeftButton)
-    c.settle()
+    c.select_side("right")
     c.aim("ap", "right")
     c.click("capture")
     c.click("reject")
@@ -223,8 +225,7 @@ def test_drawn_trajectory_passes_through_an_x_rayed_bead_on_the_cannula_axis(qtb
     tip = bead - BEAD_S_MM * d                        # the axis passes exactly through the bead
     c = Console(qtbot, console_config(tmp_path, quiet=True), LoadedCT(bead_vol, plans, "bead"))
     try:
-        qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
-        c.settle()                                    # (the demo cannula moves to the side chosen)
+        c.select_side("left")                  # (the demo cannula moves to the side chosen)
         c.stack.sim_or.set_tool_pose(tip, d, frame="pre")
         c.aim("ap", "left")
         c.click("capture")
@@ -282,8 +283,7 @@ def test_drawn_trajectory_passes_through_an_x_rayed_bead_on_the_cannula_axis(qtb
 def test_cannula_on_the_other_side_warns_and_capture_asks_without_a_modal_dialog(console, qtbot):
     c = console
     plans = c.stack.ct.plans
-    qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
-    c.settle()
+    c.select_side("left")
     e = np.asarray(plans["right"]["entry"])
     c.stack.sim_or.set_tool_pose(e + [0, 30, 0], [0, -1.0, 0], frame="pre")   # over the RIGHT entry
     qtbot.waitUntil(lambda: c.win.side_warning.isVisible(), timeout=5000)
@@ -345,8 +345,7 @@ def test_resumed_session_shows_its_accepted_shots_again(qtbot, tmp_path, phantom
     ct = LoadedCT(vol, plans, "phantom 2 mm")
     c = Console(qtbot, cfg, ct, session_folder=tmp_path / "s1")
     try:
-        qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
-        c.settle()
+        c.select_side("left")
         c.aim("ap", "left")
         c.click("capture")
         rejected = c.ctl.state.pending
@@ -409,8 +408,7 @@ def test_overlays_repaint_at_most_overlay_hz_and_end_on_the_latest(console, qtbo
     from engine.procedure_events import OverlayEvent
 
     c = console
-    qtbot.mouseClick(c.win.workflow_bar.side_buttons["left"], Qt.MouseButton.LeftButton)
-    c.settle()
+    c.select_side("left")
     c.aim("ap", "left")
     c.click("capture")
     c.click("accept")
