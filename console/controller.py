@@ -21,6 +21,7 @@ from PySide6.QtCore import QObject, QTimer, Signal
 from console.bridge import EngineBridge
 from console.dialogs.planning_link import PLAN_EVENTS, PlanningLink
 from console.main_window import SHOT_VIEWS, MainWindow
+from console.panels.pacer import Pacer
 from console.panels.unchanged import set_text
 from engine.events import ErrorEvent, PreviewFrameEvent, PreviewStatusEvent, ToolPoseEvent, TrackingEvent
 from engine.procedure_events import (AssessmentEvent, GuidanceEvent, MessageEvent, OverlayEvent, ProcedureState,
@@ -96,10 +97,7 @@ class ConsoleController(QObject):
         self.overlays: OverlayEvent | None = None
         self.frames = 0
         self.overlay_events = 0           # OverlayEvents received (the benchmarks' count)
-        self._overlay_painted_at = float("-inf")
-        self._overlay_timer = QTimer(self)
-        self._overlay_timer.setSingleShot(True)
-        self._overlay_timer.timeout.connect(self._paint_overlays)
+        self._overlay_pacer = Pacer(OVERLAY_HZ, lambda _ev: self._paint_overlays(), self)
         self.registered = bool(stack.registration.get().known)     # RegistrationEvent keeps it
         self._fps_t0, self._fps_n, self.fps = time.perf_counter(), 0, 0.0
         self._last_3d = self._last_tool_3d = 0.0
@@ -165,7 +163,7 @@ class ConsoleController(QObject):
         self._links = []
         self.planning.detach()
         self.block_meter._timer.stop()
-        self._overlay_timer.stop()        # a held overlay of this stack must not paint over the next one's
+        self._overlay_pacer.cancel()      # a held overlay of this stack must not paint over the next one's
 
     # -- operator actions ---------------------------------------------------------------
     def on_action(self, name: str):
@@ -257,7 +255,7 @@ class ConsoleController(QObject):
             self._show_reference()
         if st.capture_stopped:
             self.win.show_banner(f"Capture stopped: {st.capture_stopped}")
-        self._paint_overlays()
+        self._overlay_pacer.offer(self.overlays, at_once=True)     # the shots in view changed: now
 
     def pending_panel_clear(self):
         p = self.win.pending_panel
@@ -448,15 +446,9 @@ class ConsoleController(QObject):
         rate; each paint redraws up to four large shot panels)."""
         self.overlays = ev
         self.overlay_events += 1
-        wait = self._overlay_painted_at + 1 / OVERLAY_HZ - time.perf_counter()
-        if wait <= 0:
-            self._paint_overlays()
-        elif not self._overlay_timer.isActive():
-            self._overlay_timer.start(max(1, int(wait * 1000)))
+        self._overlay_pacer.offer(ev)
 
     def _paint_overlays(self):
-        self._overlay_timer.stop()
-        self._overlay_painted_at = time.perf_counter()
         ev = self.overlays
         colour = getattr(ev, "colour", None) if ev is not None else None
         panels = [(self.win.shot_panels[k], self.shown[k]) for k, _ in SHOT_VIEWS]

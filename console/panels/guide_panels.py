@@ -10,11 +10,10 @@ nothing: the engine computed every number. GUI thread only.
 
 from __future__ import annotations
 
-import time
-
-from PySide6.QtCore import Qt, QTimer
+from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QGridLayout, QLabel, QVBoxLayout, QWidget
 
+from console.panels.pacer import Pacer
 from console.panels.unchanged import set_style, set_text
 from engine.workflow_model import VIEW_NAMES
 
@@ -66,10 +65,8 @@ class GuidancePanel(_Box):
         self.note = QLabel("")
         self.note.setWordWrap(True)
         self.lay.addWidget(self.note)
-        self._painted_key, self._painted_at, self._waiting = None, float("-inf"), None
-        self._timer = QTimer(self)
-        self._timer.setSingleShot(True)
-        self._timer.timeout.connect(lambda: self._waiting is not None and self._paint(self._waiting))
+        self._painted_key = None
+        self._pacer = Pacer(GUIDE_HZ, self._paint, self)
         self.hide()
 
     def show_event(self, ev) -> None:
@@ -78,25 +75,20 @@ class GuidancePanel(_Box):
         if ev is None or ev.mode == "off":
             self.clear()
             return
-        key = (ev.side, ev.mode, ev.view, ev.status, ev.reached)
-        wait = self._painted_at + 1 / GUIDE_HZ - time.monotonic()
-        if key != self._painted_key or wait <= 0:
-            self._paint(ev)
-            return
-        self._waiting = ev
-        if not self._timer.isActive():
-            self._timer.start(max(1, int(wait * 1000)))
+        self._pacer.offer(ev, at_once=self._key(ev) != self._painted_key)
 
     def clear(self) -> None:
         """Hide, with nothing left to paint."""
-        self._timer.stop()
-        self._waiting, self._painted_key = None, None
+        self._pacer.cancel()
+        self._painted_key = None
         self.hide()
 
+    @staticmethod
+    def _key(ev) -> tuple:
+        return ev.side, ev.mode, ev.view, ev.status, ev.reached
+
     def _paint(self, ev) -> None:
-        self._timer.stop()
-        self._waiting, self._painted_at = None, time.monotonic()
-        self._painted_key = (ev.side, ev.mode, ev.view, ev.status, ev.reached)
+        self._painted_key = self._key(ev)
         self.show()
         name = VIEW_NAMES.get(ev.view, ev.view or "").upper()
         set_text(self.title, f"RETURN TO {name}" if ev.mode == "return" else f"C-ARM TO {name}")
