@@ -98,6 +98,8 @@ def main() -> int:
                            else None)
     c.block_meter.reset()
     app._xg_gc.longest_ms = 0.0
+    v3 = capp.win.view3d
+    v3.longest_render_ms, renders0 = 0.0, v3.renders
     cpu0 = time.thread_time()          # the GUI thread's own CPU time (less load-dependent)
     frames0, asked0, overlays0 = c.frames, len(asked), c.overlay_events
     t0 = time.monotonic()
@@ -122,8 +124,10 @@ def main() -> int:
            "preview_requests_per_s": (len(asked) - asked0) / args.seconds,
            "bridge_coalesced": c.bridge.dropped_stale,
            "gc_longest_ms": app._xg_gc.longest_ms, "gc_passes": app._xg_gc.passes,
+           "view3d_frames": v3.renders - renders0, "view3d_longest_ms": v3.longest_render_ms,
            "gui_cpu_share": (time.thread_time() - cpu0) / args.seconds,
-           "gui_cpu_ms_per_frame": (time.thread_time() - cpu0) * 1e3 / max(1, c.frames - frames0)}
+           "gui_cpu_ms_per_frame": ((time.thread_time() - cpu0) * 1e3 / (c.frames - frames0)
+                                    if c.frames > frames0 else None)}
     close_console(app, capp)
     print(json.dumps(out))
     return 0

@@ -19,6 +19,7 @@ from PySide6.QtCore import QEvent, QRectF, Qt, QTimer, Signal
 from PySide6.QtWidgets import QFrame, QLabel, QSizePolicy, QVBoxLayout
 
 from console.panels.banner import Banner
+from console.panels.trajectory_items import TrajectoryItems
 
 TRAJ_COLOR = (0, 230, 255)
 VERDICT_RGB = {"green": (0, 158, 115), "amber": (230, 159, 0), "red": (213, 94, 0)}   # Okabe-Ito
@@ -83,7 +84,6 @@ class ImagePanel(QFrame):
         self._rect: tuple | None = None                      # the image's shape and the grid it covers
         self._labels = {k: self._text_item(k) for k in ("top", "bottom", "left", "right")}
         self._make_overlay_items()
-        self.set_overlay(None)
         self._style()
 
     # -- what it is, how big -------------------------------------------------------------
@@ -183,16 +183,7 @@ class ImagePanel(QFrame):
         return t
 
     def _make_overlay_items(self):
-        self.axis_item = pg.PlotDataItem(pen=pg.mkPen(TRAJ_COLOR, width=3))
-        self.ticks_item = pg.PlotDataItem(pen=pg.mkPen(TRAJ_COLOR, width=2), connect="pairs")
-        self.tip_item = pg.ScatterPlotItem(size=14, pen=pg.mkPen("k", width=1), brush=pg.mkBrush(TIP_COLOR))
-        self.screw_items = {L: pg.ScatterPlotItem(size=16, symbol="s", pen=pg.mkPen(c, width=3),
-                                                  brush=pg.mkBrush(None)) for L, c in SCREW_COLORS.items()}
-        self.screw_texts = {L: pg.TextItem(f"{L}", color=c, anchor=(-0.3, 1.1)) for L, c in SCREW_COLORS.items()}
-        items = [self.axis_item, self.ticks_item, self.tip_item, *self.screw_items.values(), *self.screw_texts.values()]
-        for z, it in enumerate(items):
-            it.setZValue(10 + z)
-            self.vb.addItem(it)
+        self.trajectory = TrajectoryItems(self.vb, TRAJ_COLOR, TIP_COLOR, SCREW_COLORS)
 
     # -- content -----------------------------------------------------------------------
     def set_image(self, img: np.ndarray, levels=(0, 255), extent: tuple[int, int] | None = None):
@@ -274,21 +265,10 @@ class ImagePanel(QFrame):
         """Draw (or hide, None) the live trajectory: an ``engine.augmentation.TrajectoryOverlay``
         in pixels of the shown image, computed by the engine; cheap enough for tracker rate.
         ``colour``: the live assessment's verdict colour ("green" | "amber" | "red"; None: cyan)."""
-        rgb = VERDICT_RGB.get(colour, TRAJ_COLOR)
-        if rgb != getattr(self, "_traj_rgb", TRAJ_COLOR):
-            self._traj_rgb = rgb
-            self.axis_item.setPen(pg.mkPen(rgb, width=3))
-            self.ticks_item.setPen(pg.mkPen(rgb, width=2))
-        show = bool(ov is not None and ov.visible)
-        if not show and not self.axis_item.isVisible():
-            return                                # hidden already: nothing to repaint
-        for it in (self.axis_item, self.ticks_item, self.tip_item, *self.screw_items.values(),
-                   *self.screw_texts.values()):
-            it.setVisible(show)
-        if not show:
+        self.trajectory.set_colour(VERDICT_RGB.get(colour, TRAJ_COLOR))
+        if ov is None or not ov.visible:
+            self.trajectory.hide()
             return
-        ax = ov.axis
-        self.axis_item.setData(ax[:, 0], ax[:, 1], connect="finite")
         ok = np.all(np.isfinite(ov.ticks_uv), axis=1) & np.all(np.isfinite(ov.ticks_normal), axis=1)
         t, n = ov.ticks_uv[ok], ov.ticks_normal[ok]
         long_tick = (np.round(ov.ticks_s[ok]) % 50 == 0)[:, None]
@@ -296,20 +276,16 @@ class ImagePanel(QFrame):
         seg = np.empty((2 * len(t), 2))
         seg[0::2] = t - n * half
         seg[1::2] = t + n * half
-        self.ticks_item.setData(seg[:, 0], seg[:, 1])
-        self.tip_item.setData([ov.tip[0]], [ov.tip[1]])
-        ends = [ov.screw_ends.get(L) for L in self.screw_items]
+        screws = {L: (uv if uv is not None and np.all(np.isfinite(uv)) else None)
+                  for L in SCREW_COLORS for uv in [ov.screw_ends.get(L)]}
+        ends = list(screws.values())
         # seen end-on (teardrop view) the marks coincide: draw them, but not their numbers
-        apart = all(e is not None for e in ends) and np.all(np.isfinite(ends)) and \
-            float(np.linalg.norm(np.subtract(*ends[:2]))) > 25.0
-        for L, it in self.screw_items.items():
-            uv = ov.screw_ends.get(L)
-            vis = bool(uv is not None and np.all(np.isfinite(uv)))
-            it.setVisible(vis)
-            self.screw_texts[L].setVisible(bool(vis and apart))
-            if vis:
-                it.setData([uv[0]], [uv[1]])
-                self.screw_texts[L].setPos(uv[0], uv[1])
+        apart = all(e is not None for e in ends) and float(np.linalg.norm(np.subtract(*ends[:2]))) > 25.0
+        self.trajectory.show(ov.axis, seg, ov.tip, screws, numbered=apart)
 
     def overlay_visible(self) -> bool:
-        return self.axis_item.isVisible()
+        return self.trajectory.visible()
+
+    def overlay_axis(self) -> np.ndarray | None:
+        """The trajectory's axis as drawn now, (N, 2) image pixels; None when hidden."""
+        return self.trajectory.axis_points()

@@ -100,29 +100,56 @@ TRAJECTORY_RGB = {None: (0.0, 0.9, 1.0), "green": (0.0, 0.62, 0.45), "amber": (0
                   "red": (0.84, 0.37, 0.0)}
 
 
-def cannula_actors(tip_pre, axis_pre, body_mm=150.0, ahead_mm=120.0, colour: str | None = None):
-    """(body tube behind the tip, trajectory line ahead of it in the verdict's ``colour``, tip sphere)."""
-    tip = np.asarray(tip_pre, float)
-    ax = np.asarray(axis_pre, float)
-    body = vtkLineSource()
-    body.SetPoint1(*(tip - body_mm * ax))
-    body.SetPoint2(*tip)
-    tube = vtkTubeFilter()
-    tube.SetInputConnection(body.GetOutputPort())
-    tube.SetRadius(2.5)
-    tube.SetNumberOfSides(16)
-    tube.Update()
-    ahead = vtkLineSource()
-    ahead.SetPoint1(*tip)
-    ahead.SetPoint2(*(tip + ahead_mm * ax))
-    ahead.Update()
-    sph = vtkSphereSource()
-    sph.SetCenter(*tip)
-    sph.SetRadius(3.0)
-    sph.Update()
-    return (_actor(tube.GetOutput(), (0.75, 0.75, 0.8)),
-            _actor(ahead.GetOutput(), TRAJECTORY_RGB.get(colour, TRAJECTORY_RGB[None]), 4.0),
-            _actor(sph.GetOutput(), (1.0, 0.86, 0.0)))
+class Cannula:
+    """The tracked cannula: body tube behind the tip, trajectory line ahead of it in the
+    verdict's colour, tip sphere. Built once; :meth:`move` and :meth:`set_colour` change the
+    sources and the line's colour in place (a move or a verdict flip costs no new actors,
+    mappers or shaders on the GUI thread, only the next frame)."""
+
+    def __init__(self, body_mm: float = 150.0, ahead_mm: float = 120.0):
+        self.body_mm, self.ahead_mm = float(body_mm), float(ahead_mm)
+        self._body = vtkLineSource()
+        tube = vtkTubeFilter()
+        tube.SetInputConnection(self._body.GetOutputPort())
+        tube.SetRadius(2.5)
+        tube.SetNumberOfSides(16)
+        self._ahead = vtkLineSource()
+        self._sphere = vtkSphereSource()
+        self._sphere.SetRadius(3.0)
+        self.body = _actor_on(tube, (0.75, 0.75, 0.8))
+        self.line = _actor_on(self._ahead, TRAJECTORY_RGB[None], 4.0)
+        self.tip = _actor_on(self._sphere, (1.0, 0.86, 0.0))
+        self.actors = (self.body, self.line, self.tip)
+        self.colour: str | None = None
+        self.move(np.zeros(3), np.array([0.0, 0.0, 1.0]))
+
+    def move(self, tip_pre, axis_pre) -> None:
+        tip = np.asarray(tip_pre, float)
+        ax = np.asarray(axis_pre, float)
+        self._body.SetPoint1(*(tip - self.body_mm * ax))
+        self._body.SetPoint2(*tip)
+        self._ahead.SetPoint1(*tip)
+        self._ahead.SetPoint2(*(tip + self.ahead_mm * ax))
+        self._sphere.SetCenter(*tip)
+
+    def set_colour(self, colour: str | None) -> None:
+        self.colour = colour
+        self.line.GetProperty().SetColor(*TRAJECTORY_RGB.get(colour, TRAJECTORY_RGB[None]))
+
+    def set_visible(self, visible: bool) -> None:
+        for a in self.actors:
+            a.SetVisibility(bool(visible))
+
+
+def _actor_on(source, color, width=2.0) -> vtkActor:
+    """An actor fed by a pipeline (it re-executes when its source changes)."""
+    m = vtkPolyDataMapper()
+    m.SetInputConnection(source.GetOutputPort())
+    a = vtkActor()
+    a.SetMapper(m)
+    a.GetProperty().SetColor(*color)
+    a.GetProperty().SetLineWidth(width)
+    return a
 
 
 def axes_actor(T, length=40.0) -> vtkActor:

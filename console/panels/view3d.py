@@ -41,8 +41,13 @@ class View3D(QWidget):
         self.vtk_widget.SetInteractorStyle(vtkInteractorStyleTrackballCamera())
         self.bone_actor: vtkActor | None = None
         self._bone_wanted = True
-        self._cannula = None
-        self._traj_colour: str | None = None
+        from console.panels.scene3d import Cannula
+
+        self.cannula = Cannula()             # always in the scene; shown once tracked
+        self._cannula_shown = False
+        self.cannula.set_visible(False)
+        for a in self.cannula.actors:
+            self.renderer.AddActor(a)
         self._centre = np.zeros(3)
         self._radius = 300.0
         self._items: dict[str, list] = {}
@@ -53,6 +58,7 @@ class View3D(QWidget):
         self._timer.setSingleShot(True)
         self._timer.timeout.connect(self.render)
         self.renders = 0
+        self.longest_render_ms = 0.0          # the longest frame so far (the GUI benchmark reads it)
 
     def start(self):
         self.vtk_widget.Initialize()
@@ -64,17 +70,18 @@ class View3D(QWidget):
         compile now (llvmpipe takes ~100 ms a program) and not during the procedure."""
         from types import SimpleNamespace
 
-        from console.panels.scene3d import cannula_actors, frustum_lines, textured_detector
+        from console.panels.scene3d import frustum_lines, textured_detector
 
         c = np.array([[-10, -10, 100], [10, -10, 100], [10, 10, 100], [-10, 10, 100]], float)
         f = SimpleNamespace(source=np.zeros(3), corners=c, near=0.5 * c)     # a frustum's shape
-        actors = [frustum_lines(f), textured_detector(f, np.zeros((8, 8), np.uint8)),
-                  *cannula_actors(np.zeros(3), np.array([0.0, 0.0, 1.0]))]
+        actors = [frustum_lines(f), textured_detector(f, np.zeros((8, 8), np.uint8))]
         for a in actors:
             self.renderer.AddActor(a)
+        self.cannula.set_visible(True)
         self.render_window.Render()
         for a in actors:
             self.renderer.RemoveActor(a)
+        self.cannula.set_visible(self._cannula_shown)
         self.render_window.Render()
 
     def set_bone_surface(self, poly):
@@ -128,18 +135,23 @@ class View3D(QWidget):
         self._replace("live", None if frustum is None else [frustum_lines(frustum, (1.0, 0.75, 0.2))])
 
     def set_cannula(self, tip_pre, axis_pre):
-        from console.panels.scene3d import cannula_actors
+        """The tracked cannula at (tip, axis) in the CT frame; None hides it."""
+        shown = tip_pre is not None
+        if shown:
+            self.cannula.move(tip_pre, axis_pre)
+        if shown != self._cannula_shown:
+            self._cannula_shown = shown
+            self.cannula.set_visible(shown)
 
-        self._cannula = None if tip_pre is None else (tip_pre, axis_pre)
-        self._replace("cannula", None if tip_pre is None else
-                      list(cannula_actors(tip_pre, axis_pre, colour=self._traj_colour)))
+    def cannula_shown(self) -> bool:
+        return self._cannula_shown
 
     def set_trajectory_colour(self, colour: str | None):
         """The cannula's trajectory in the live assessment's verdict colour (None: cyan)."""
-        self._traj_colour = colour
-        if self._cannula is not None:
-            self.set_cannula(*self._cannula)
-            self.request_render()
+        if colour != self.cannula.colour:
+            self.cannula.set_colour(colour)
+            if self._cannula_shown:
+                self.request_render()
 
     def set_patient_marker(self, T_pre_P):
         from console.panels.scene3d import axes_actor
@@ -174,9 +186,10 @@ class View3D(QWidget):
     def render(self):
         if not self._closed:
             self._timer.stop()
-            self._last_render = time.perf_counter()
+            self._last_render = t0 = time.perf_counter()
             self.render_window.Render()
             self.renders += 1
+            self.longest_render_ms = max(self.longest_render_ms, (time.perf_counter() - t0) * 1e3)
 
     def close_vtk(self):
         """Release the OpenGL context and the X connection VTK holds (call before the app exits)."""

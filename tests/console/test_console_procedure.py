@@ -424,7 +424,7 @@ def test_overlays_repaint_at_most_overlay_hz_and_end_on_the_latest(console, qtbo
         return OverlayEvent(t=0.0, overlays={sid: ov}, hidden={}, tool_state="ok")
 
     def drawn_x():
-        return float(c.win.shot_panels["ap"].axis_item.getData()[0][0])
+        return float(c.win.shot_panels["ap"].overlay_axis()[0, 0])
 
     qtbot.wait(300)                               # what was posted before is delivered and painted
     qtbot.wait(int(3000 / cc.OVERLAY_HZ))         # and the last paint is older than the interval

@@ -65,3 +65,51 @@ def test_texture_seen_from_behind_the_detector_is_not_drawn(qtbot):
     assert seen_from(-800.0) > 150                  # from the source: the image, bright
     assert seen_from(1200.0) < 40                   # from behind the detector: the background
     v.close_vtk()
+
+
+def test_cannula_moves_and_takes_the_verdict_colour_in_place(qtbot):
+    """The cannula is built once: a move or a verdict flip changes the same actors (no new
+    actors, mappers or shaders per tracker update), and the frame shows the new place and colour."""
+    from console.panels.scene3d import TRAJECTORY_RGB
+
+    make_app()
+    v = View3D()
+    qtbot.addWidget(v)
+    v.resize(400, 400)
+    v.show()
+    v.start()
+    cam = v.renderer.GetActiveCamera()
+    cam.SetPosition(0.0, 0.0, 800.0)             # looking down -z at the x-y plane, +y up on screen
+    cam.SetFocalPoint(0.0, 0.0, 0.0)
+    cam.SetViewUp(0.0, 1.0, 0.0)
+    cam.SetViewAngle(30.0)
+    v.renderer.ResetCameraClippingRange()
+    actors = tuple(v.cannula.actors)
+
+    def line_rows(rgb):
+        """Rows of the frame where the trajectory's colour shows, right of the centre."""
+        a = vtk_pixels(v.render_window).astype(int)
+        h, w = a.shape[:2]
+        want = np.array(rgb) * 255
+        hit = np.all(np.abs(a[..., :3] - want) < 40, axis=2)
+        hit[:, : w // 2 + 10] = False               # the line runs ahead of the tip, to +x (right)
+        return np.nonzero(hit.any(axis=1))[0], h
+
+    assert not v.cannula_shown()
+    v.set_cannula(np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    v.set_trajectory_colour("amber")
+    v.render()
+    rows, h = line_rows(TRAJECTORY_RGB["amber"])
+    assert len(rows) and abs(rows.mean() - h / 2) < 4            # at y = 0: the middle row
+    assert not len(line_rows(TRAJECTORY_RGB["green"])[0])
+    v.set_cannula(np.array([0.0, 60.0, 0.0]), np.array([1.0, 0.0, 0.0]))    # 60 mm up (+y)
+    v.set_trajectory_colour("green")
+    v.render()
+    rows, h = line_rows(TRAJECTORY_RGB["green"])
+    assert len(rows) and rows.mean() < h / 2 - 20                 # above the middle now
+    assert not len(line_rows(TRAJECTORY_RGB["amber"])[0])
+    assert tuple(v.cannula.actors) == actors                      # the same actors throughout
+    v.set_cannula(None, None)
+    v.render()
+    assert not v.cannula_shown() and not len(line_rows(TRAJECTORY_RGB["green"])[0])
+    v.close_vtk()
