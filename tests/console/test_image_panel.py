@@ -166,3 +166,72 @@ def test_a_coarse_frame_covers_the_full_frames_field_and_keeps_the_zoom(panel, q
     assert grab[y, x] > 200
     x, y = np.round(screen_pos(panel, 5.0, 20.0)).astype(int)              # where it would sit unscaled
     assert grab[y, x] < 50
+
+
+def _overlay(tip, screws):
+    axis = np.column_stack([np.linspace(tip[0], tip[0] + 40, 20), np.full(20, float(tip[1]))])
+    return TrajectoryOverlay(tip=np.array(tip, float), axis=axis, axis_s=np.linspace(0, 40, 20),
+                             ticks_s=np.array([10.0]), ticks_uv=axis[5:6], ticks_normal=np.array([[0.0, 1.0]]),
+                             screw_ends=screws, visible=True)
+
+
+def _yellow(panel):
+    from console.panels.image_panel import TIP_COLOR
+
+    a = qimage_to_array(panel.glw.grab().toImage()).astype(int)
+    ys, xs = np.nonzero(np.all(np.abs(a - np.array(TIP_COLOR)) < 30, axis=2))
+    return xs, ys
+
+
+def test_tip_marker_sits_on_its_pixel_and_keeps_its_size_when_zoomed(panel, qtbot):
+    """The tip is drawn centred on the pixel the engine names, 14 screen pixels across at any
+    zoom (a marker that grew with the zoom would hide what it points at)."""
+    panel.set_image(np.zeros((64, 80), np.uint8))
+    panel.set_overlay(_overlay((20.0, 40.0), {}))
+    qtbot.wait(50)
+    xs, ys = _yellow(panel)
+    assert len(xs) > 50
+    assert np.linalg.norm([xs.mean(), ys.mean()] - screen_pos(panel, 20, 40)) <= 1.0
+    width = xs.max() - xs.min() + 1
+    assert 11 <= width <= 16
+    panel.vb.scaleBy((0.5, 0.5), center=QPointF(20, 40))            # zoom in 2x about the tip
+    qtbot.wait(50)
+    xs, ys = _yellow(panel)
+    assert np.linalg.norm([xs.mean(), ys.mean()] - screen_pos(panel, 20, 40)) <= 1.0
+    assert abs((xs.max() - xs.min() + 1) - width) <= 1
+
+
+def test_screw_numbers_only_where_the_marks_stand_apart(panel):
+    panel.set_image(np.zeros((200, 200), np.uint8))
+    tr = panel.trajectory
+    panel.set_overlay(_overlay((20.0, 40.0), {60: np.array([80.0, 40.0]), 90: np.array([110.0, 40.0])}))
+    assert all(tr.screws[L].isVisible() and tr.numbers[L].isVisible() for L in (60, 90))
+    assert tr.screws[90].pos().x() == 110.0 and tr.screws[90].pos().y() == 40.0
+    # seen end-on (teardrop): the marks coincide: drawn, without their numbers
+    panel.set_overlay(_overlay((20.0, 40.0), {60: np.array([80.0, 40.0]), 90: np.array([82.0, 41.0])}))
+    assert all(tr.screws[L].isVisible() and not tr.numbers[L].isVisible() for L in (60, 90))
+    # a length behind the source (NaN) or absent: its mark is not drawn
+    panel.set_overlay(_overlay((20.0, 40.0), {60: np.array([80.0, 40.0]), 90: np.array([np.nan, np.nan])}))
+    assert tr.screws[60].isVisible() and not tr.screws[90].isVisible()
+
+
+def test_an_overlay_that_did_not_move_repaints_nothing(panel):
+    """Tracker noise under a quarter of an image pixel does not redraw four large panels; a
+    move of a pixel does, and so does a change of colour."""
+    panel.set_image(np.zeros((200, 200), np.uint8))
+    calls = []
+    real = panel.trajectory.axis.setPath
+    panel.trajectory.axis.setPath = lambda p: (calls.append(1), real(p))
+    panel.set_overlay(_overlay((20.0, 40.0), {}))
+    assert len(calls) == 1
+    panel.set_overlay(_overlay((20.1, 40.1), {}))            # 0.1 px: the same drawing
+    assert len(calls) == 1 and panel.overlay_axis()[0, 0] == 20.0
+    panel.set_overlay(_overlay((21.0, 40.0), {}))            # 1 px: redrawn
+    assert len(calls) == 2 and panel.overlay_axis()[0, 0] == 21.0
+    pen0 = panel.trajectory.axis.pen().color().getRgb()
+    panel.set_overlay(_overlay((21.0, 40.0), {}), colour="red")
+    assert panel.trajectory.axis.pen().color().getRgb() != pen0
+    panel.set_overlay(None)
+    assert panel.overlay_axis() is None and not panel.overlay_visible()
+    panel.set_overlay(_overlay((21.0, 40.0), {}))            # shown again after hiding: drawn
+    assert panel.overlay_visible() and panel.trajectory.axis.isVisible()
