@@ -1,45 +1,32 @@
-"""Whole-window screenshots that include VTK's pixels (QWidget.grab() alone misses them)."""
+"""Whole-window screenshots with the 3D view's current frame."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 from PySide6.QtCore import QPoint
 from PySide6.QtGui import QImage, QPainter
 from PySide6.QtWidgets import QWidget
-from vtkmodules.util.numpy_support import vtk_to_numpy
-from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
-
-
-def vtk_pixels(render_window) -> np.ndarray:
-    """RGB uint8 (H, W, 3) of a VTK render window, top row first."""
-    render_window.Render()
-    f = vtkWindowToImageFilter()
-    f.SetInput(render_window)
-    f.ReadFrontBufferOff()
-    f.Update()
-    img = f.GetOutput()
-    w, h, _ = img.GetDimensions()
-    a = vtk_to_numpy(img.GetPointData().GetScalars()).reshape(h, w, -1)[:, :, :3]
-    return np.ascontiguousarray(a[::-1])          # VTK's rows start at the bottom
 
 
 def grab_window(window: QWidget, vtk_views=()) -> QImage:
-    """Grab ``window`` and paint each VTK view's pixels over its place."""
+    """Grab ``window``, each 3D view painted with a frame rendered now (its widget shows the
+    last frame the scene thread sent, which may be one change behind)."""
     pix = window.grab()
     img = pix.toImage().convertToFormat(QImage.Format.Format_RGB888)
     painter = QPainter(img)
     ratio = pix.devicePixelRatio()
     for view in vtk_views:
-        w = view.vtk_widget
-        if not w.isVisible():
+        if not view.isVisible():
             continue
-        a = vtk_pixels(view.render_window)
+        try:
+            a = view.pixels()
+        except (TimeoutError, RuntimeError, AttributeError):
+            continue                           # no scene thread (unavailable): the panel says so
         h, wd, _ = a.shape
         q = QImage(a.data, wd, h, 3 * wd, QImage.Format.Format_RGB888).copy()
-        top_left = w.mapTo(window, QPoint(0, 0))
-        target = q.scaled(int(w.width() * ratio), int(w.height() * ratio))
+        top_left = view.mapTo(window, QPoint(0, 0))
+        target = q.scaled(int(view.width() * ratio), int(view.height() * ratio))
         painter.drawImage(QPoint(int(top_left.x() * ratio), int(top_left.y() * ratio)), target)
     painter.end()
     return img

@@ -156,8 +156,11 @@ def rows(doc: dict) -> list[dict]:
                         _le(lat["latency_ms_p95"], 50)))
     gui = doc.get("gui") or {}
     if "max_block_ms" in gui:
+        ph = gui.get("phases") or {}
+        note = (f"hunting {ph['hunt']['max_block_ms']:.1f} ms, aligning {ph['align']['max_block_ms']:.1f} ms"
+                if {"hunt", "align"} <= ph.keys() else "hunting only")
         out.append(_row("GUI thread's longest block (console, software OpenGL)", round(gui["max_block_ms"], 1),
-                        "ms", "≤ 33", _le(gui["max_block_ms"], 33)))
+                        "ms", "≤ 33", _le(gui["max_block_ms"], 33), note))
         out.append(_row("preview fps in the console during motion", round(gui["preview_fps"], 1), "fps", "≥ 30",
                         gui["preview_fps"] >= 30, _asked(gui.get("preview_requests_per_s"))))
     fp = doc.get("first_preview") or {}

@@ -86,7 +86,9 @@ def textured_detector(frustum, image_u8: np.ndarray) -> vtkActor:
     tex = vtkTexture()
     tex.SetInputData(img)
     tex.InterpolateOn()
-    a = _actor(poly, (1, 1, 1), 1.0, 0.95)
+    # opaque: any translucent actor sends every frame through VTK's order-independent
+    # translucency pass (extra framebuffers, a blit), costly in software OpenGL
+    a = _actor(poly, (1, 1, 1), 1.0, 1.0)
     a.SetTexture(tex)
     a.GetProperty().LightingOff()
     # The corners run clockwise as seen from the source (VTK's back face): the image is drawn

@@ -52,7 +52,8 @@ def add_arguments(p) -> None:
                         "(OUT_DIR/bench_full.json) and print its table again")
     p.add_argument("--gui-seconds", type=non_negative, default=0.0, metavar="S",
                    help="also measure the console's longest GUI-thread block during an S-second "
-                        "simulated hunt (runs bench/gui_block.py under xvfb-run; 30 for the issue's figure)")
+                        "simulated hunt and as long aligning with the trajectory live (runs bench/gui_block.py under "
+                        "xvfb-run; 30 for the issue's figure)")
 
 
 def _load_ct(args):
@@ -268,22 +269,30 @@ def _full_table(doc, args, log, measure: bool = True) -> None:
 
 
 def _gui_block(args, log) -> dict:
-    """Run bench/gui_block.py (the console, offscreen) in its own process; its JSON result."""
+    """Run bench/gui_block.py (the console, offscreen) in its own process, once per phase:
+    the hunt (the C-arm swept, the live preview, a shot) and the alignment (three views
+    accepted, the trajectory live on all three, the 3D view following the cannula). The
+    hunt's result, ``max_block_ms`` the longest of both, each phase's under ``phases``."""
     import subprocess
     from pathlib import Path
 
     script = Path(__file__).resolve().parents[2] / "bench" / "gui_block.py"
-    cmd = ["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, str(script),
-           "--seconds", str(args.gui_seconds)]
-    if getattr(args, "config", None):
-        cmd += ["--config", str(args.config)]
-    log(f"GUI block: {args.gui_seconds:g} s simulated hunt in the console...")
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=args.gui_seconds + 300)
-    if r.returncode != 0:
-        return {"error": (r.stderr.strip().splitlines() or ["failed"])[-1]}
-    out = json.loads(r.stdout)
-    log(f"  longest GUI block {out['max_block_ms']:.0f} ms, {out['preview_fps']:.1f} preview fps")
-    return out
+    phases = {}
+    for phase, what in (("hunt", "simulated hunt"), ("align", "alignment, trajectory live on three views")):
+        cmd = ["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, str(script),
+               "--seconds", str(args.gui_seconds), "--phase", phase]
+        if getattr(args, "config", None):
+            cmd += ["--config", str(args.config)]
+        log(f"GUI block: {args.gui_seconds:g} s {what} in the console...")
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=args.gui_seconds + 300)
+        if r.returncode != 0:
+            return {"error": f"{phase}: " + (r.stderr.strip().splitlines() or ["failed"])[-1]}
+        phases[phase] = out = json.loads(r.stdout)
+        log(f"  longest GUI block {out['max_block_ms']:.0f} ms"
+            + (f", {out['preview_fps']:.1f} preview fps" if phase == "hunt" else
+               f", {out['overlay_events'] / args.gui_seconds:.0f} trajectory updates/s, "
+               f"{out.get('view3d_frames', 0) / args.gui_seconds:.1f} 3D frames/s"))
+    return {**phases["hunt"], "max_block_ms": max(p["max_block_ms"] for p in phases.values()), "phases": phases}
 
 
 def _verdict(doc) -> dict:

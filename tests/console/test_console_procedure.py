@@ -13,7 +13,6 @@ from PySide6.QtCore import Qt
 from console.app import make_app
 from console.controller import ConsoleController
 from console.main_window import MainWindow
-from console.screenshot import vtk_pixels
 from engine.config import load_config
 from engine.ct.phantom import build_phantom, view_direction, view_target
 from engine.ct.source import LoadedCT
@@ -149,7 +148,7 @@ def test_a_whole_side_by_clicks(console, qtbot):
     assert counts["ap"] == 1 and counts["inlet"] == 1 and counts["teardrop"] == 1
     # the 3D view has a frustum per accepted view and is not blank
     assert {"shot:ap", "shot:inlet", "shot:teardrop"} <= set(c.win.view3d.item_keys())
-    px = vtk_pixels(c.win.view3d.render_window)
+    px = c.win.view3d.pixels()
     assert px.reshape(-1, 3).std(0).max() > 10
     assert c.win.shot_panels["teardrop"].title.text() == "ACCEPTED TEARDROP · LEFT"
     # the right side: the shared AP and inlet are shown for it, and never labelled LEFT there
@@ -325,14 +324,14 @@ def test_unregistered_ct_shows_the_banner_hides_the_bone_until_registered(qtbot,
     c = Console(qtbot, cfg, LoadedCT(vol, plans, "phantom 2 mm"), bone=True)
     try:
         qtbot.waitUntil(lambda: "not registered" in c.win.banner.text(), timeout=5000)
-        assert c.win.banner.isVisible() and not c.win.view3d.bone_actor.GetVisibility()
+        assert c.win.banner.isVisible() and not c.win.view3d.bone_visible()
         qtbot.waitUntil(lambda: "not registered" in c.win.drr_panel.banner.text(), timeout=5000)
         assert c.ctl.frames == 0
         # a registration made while running (a wizard, register-xray): preview and bone come
         T = RigidTransform(np.asarray(load_config(ROOT / "config" / "default.yaml").registration.T_P_Pre.matrix))
         c.stack.registration.set(T, "markers", {"fre_mm": 0.3})
         qtbot.waitUntil(lambda: c.ctl.frames > 0, timeout=20000)
-        assert c.win.view3d.bone_actor.GetVisibility() and not c.win.banner.isVisible()
+        assert c.win.view3d.bone_visible() and not c.win.banner.isVisible()
         assert "markers" in c.win.registration_label.text()
         assert c.stack.session.registrations[-1]["method"] == "markers"      # journaled
     finally:

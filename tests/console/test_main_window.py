@@ -7,7 +7,7 @@ import pytest
 
 from console.app import make_app
 from console.main_window import MainWindow
-from console.screenshot import grab_window, vtk_pixels
+from console.screenshot import grab_window
 from console.vtk_util import bone_surface, polydata_points
 from engine.config import load_config
 from engine.ct.source import LoadedCT
@@ -64,18 +64,18 @@ def test_bone_surface_lies_in_lps_where_the_bone_is():
 
 
 def test_3d_view_renders_the_surface(window, qtbot):
-    before = vtk_pixels(window.view3d.render_window)
+    before = window.view3d.pixels()
     vol = ellipsoid_volume()
     window.on_ct_loaded(LoadedCT(vol, None, "test"))
     window.on_surface(bone_surface(vol.hu, vol.affine))
-    after = vtk_pixels(window.view3d.render_window)
+    after = window.view3d.pixels()
     assert before.reshape(-1, 3).std(0).max() < 1.0   # empty scene: uniform background
     assert after.reshape(-1, 3).std(0).max() > 10.0    # the bone is drawn
     # the bone is light on the dark background, roughly in the middle of the view
     h, w, _ = after.shape
     assert after[h // 2 - 10:h // 2 + 10, w // 2 - 10:w // 2 + 10].mean() > 100
     window.preset_buttons["Lateral"].click()
-    lateral = vtk_pixels(window.view3d.render_window)
+    lateral = window.view3d.pixels()
     assert np.abs(lateral.astype(int) - after.astype(int)).mean() > 1.0   # the camera moved
     shot = grab_window(window, [window.view3d])
     assert shot.width() == window.width()

@@ -2,10 +2,10 @@
 start at the bottom: an image seen from its source must look as it does in the 2D panel)."""
 
 import numpy as np
+import pytest
 
 from console.app import make_app
 from console.panels.view3d import View3D
-from console.screenshot import vtk_pixels
 from engine.geometry import intrinsics, look_at
 from engine.presentation import frustum
 
@@ -22,13 +22,17 @@ def test_texture_seen_from_the_source_is_upright(qtbot):
     img = np.zeros((100, 100), np.uint8)
     img[:50, :50] = 255                           # top-left quadrant bright, as displayed
     v.set_shot("ap", frustum(T, K, 100, 100, 1000.0), img)
-    cam = v.renderer.GetActiveCamera()
-    cam.SetPosition(*T.t)                          # look from the source along the principal ray
-    cam.SetFocalPoint(*(T @ np.array([0.0, 0, 1000.0])))
-    cam.SetViewUp(*(-T.R[:, 1]))                   # image rows (+y) point down on screen
-    cam.SetViewAngle(2 * np.degrees(np.arctan(55 / 500)))
-    v.renderer.ResetCameraClippingRange()
-    a = vtk_pixels(v.render_window).mean(axis=2)
+
+    def look(ren):
+        cam = ren.GetActiveCamera()
+        cam.SetPosition(*T.t)                          # look from the source along the principal ray
+        cam.SetFocalPoint(*(T @ np.array([0.0, 0, 1000.0])))
+        cam.SetViewUp(*(-T.R[:, 1]))                   # image rows (+y) point down on screen
+        cam.SetViewAngle(2 * np.degrees(np.arctan(55 / 500)))
+        ren.ResetCameraClippingRange()
+
+    v.call(look)
+    a = v.pixels().mean(axis=2)
     h, w = a.shape
     q = {"tl": a[: h // 2, : w // 2].mean(), "tr": a[: h // 2, w // 2:].mean(),
          "bl": a[h // 2:, : w // 2].mean(), "br": a[h // 2:, w // 2:].mean()}
@@ -50,15 +54,18 @@ def test_texture_seen_from_behind_the_detector_is_not_drawn(qtbot):
     T = look_at([0, 0, -800], [0, 0, 200], up_hint=[0, 1, 0])
     img = np.full((100, 100), 255, np.uint8)
     v.set_shot("ap", frustum(T, K, 100, 100, 1000.0), img)
-    cam = v.renderer.GetActiveCamera()
 
     def seen_from(z):
-        cam.SetPosition(0.0, 0.0, z)
-        cam.SetFocalPoint(0.0, 0.0, 200.0)
-        cam.SetViewUp(0.0, -1.0, 0.0)
-        cam.SetViewAngle(20.0)
-        v.renderer.ResetCameraClippingRange()
-        a = vtk_pixels(v.render_window).mean(axis=2)
+        def look(ren):
+            cam = ren.GetActiveCamera()
+            cam.SetPosition(0.0, 0.0, z)
+            cam.SetFocalPoint(0.0, 0.0, 200.0)
+            cam.SetViewUp(0.0, -1.0, 0.0)
+            cam.SetViewAngle(20.0)
+            ren.ResetCameraClippingRange()
+
+        v.call(look)
+        a = v.pixels().mean(axis=2)
         h, w = a.shape
         return a[h // 2 - 20: h // 2 + 20, w // 2 - 20: w // 2 + 20].mean()
 
@@ -78,17 +85,21 @@ def test_cannula_moves_and_takes_the_verdict_colour_in_place(qtbot):
     v.resize(400, 400)
     v.show()
     v.start()
-    cam = v.renderer.GetActiveCamera()
-    cam.SetPosition(0.0, 0.0, 800.0)             # looking down -z at the x-y plane, +y up on screen
-    cam.SetFocalPoint(0.0, 0.0, 0.0)
-    cam.SetViewUp(0.0, 1.0, 0.0)
-    cam.SetViewAngle(30.0)
-    v.renderer.ResetCameraClippingRange()
+
+    def look(ren):
+        cam = ren.GetActiveCamera()
+        cam.SetPosition(0.0, 0.0, 800.0)             # looking down -z at the x-y plane, +y up on screen
+        cam.SetFocalPoint(0.0, 0.0, 0.0)
+        cam.SetViewUp(0.0, 1.0, 0.0)
+        cam.SetViewAngle(30.0)
+        ren.ResetCameraClippingRange()
+
+    v.call(look)
     actors = tuple(v.cannula.actors)
 
     def line_rows(rgb):
         """Rows of the frame where the trajectory's colour shows, right of the centre."""
-        a = vtk_pixels(v.render_window).astype(int)
+        a = v.pixels().astype(int)
         h, w = a.shape[:2]
         want = np.array(rgb) * 255
         hit = np.all(np.abs(a[..., :3] - want) < 40, axis=2)
@@ -98,18 +109,123 @@ def test_cannula_moves_and_takes_the_verdict_colour_in_place(qtbot):
     assert not v.cannula_shown()
     v.set_cannula(np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
     v.set_trajectory_colour("amber")
-    v.render()
     rows, h = line_rows(TRAJECTORY_RGB["amber"])
     assert len(rows) and abs(rows.mean() - h / 2) < 4            # at y = 0: the middle row
     assert not len(line_rows(TRAJECTORY_RGB["green"])[0])
     v.set_cannula(np.array([0.0, 60.0, 0.0]), np.array([1.0, 0.0, 0.0]))    # 60 mm up (+y)
     v.set_trajectory_colour("green")
-    v.render()
     rows, h = line_rows(TRAJECTORY_RGB["green"])
     assert len(rows) and rows.mean() < h / 2 - 20                 # above the middle now
     assert not len(line_rows(TRAJECTORY_RGB["amber"])[0])
     assert tuple(v.cannula.actors) == actors                      # the same actors throughout
     v.set_cannula(None, None)
-    v.render()
     assert not v.cannula_shown() and not len(line_rows(TRAJECTORY_RGB["green"])[0])
+    v.close_vtk()
+
+
+def _started_view(qtbot, size=(400, 300)):
+    make_app()
+    v = View3D()
+    qtbot.addWidget(v)
+    v.resize(*size)
+    v.show()
+    assert v.start()
+    return v
+
+
+def test_frames_come_from_the_scene_thread_and_the_widget_paints_them(qtbot):
+    """The scene is rendered on its own thread, at the widget's size; the widget shows the
+    frame it was sent (a grab of the widget is that frame)."""
+    import threading
+
+    v = _started_view(qtbot)
+    seen = []
+    v.call(lambda ren: seen.append(threading.current_thread().name))
+    assert seen == ["scene-3d"] and threading.current_thread().name != "scene-3d"
+    K = intrinsics(500.0, 49.5, 49.5)
+    T = look_at([0, 0, -800], [0, 0, 200], up_hint=[0, 1, 0])
+    v.set_shot("ap", frustum(T, K, 100, 100, 1000.0), np.full((100, 100), 255, np.uint8))
+    v.set_preset("AP")
+    frame = v.pixels()
+    assert frame.shape[:2] == (v.height() * v.devicePixelRatio(), v.width() * v.devicePixelRatio())
+    qtbot.waitUntil(lambda: v._frame_array is not None and np.array_equal(v._frame_array, frame), timeout=5000)
+    from tests.console.test_image_panel import qimage_to_array
+
+    shown = qimage_to_array(v.grab().toImage())
+    assert shown.shape == frame.shape and np.abs(shown.astype(int) - frame.astype(int)).mean() < 2.0
+    v.close_vtk()
+    assert not v.scene.alive()
+
+
+def test_the_gui_thread_never_waits_for_a_frame(qtbot):
+    """Scene updates and frame requests return at once even while the scene thread is busy
+    (here: held inside a task until the test lets it go; waiting for it would hang the test)."""
+    import threading
+
+    v = _started_view(qtbot)
+    hold, inside = threading.Event(), threading.Event()
+    v.scene.post(lambda: (inside.set(), hold.wait(10)))
+    assert inside.wait(5)
+    v.set_cannula(np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    v.set_trajectory_colour("red")
+    v.set_bone_visible(False)
+    v.request_render()
+    v.render()
+    assert v.cannula_shown() and v.item_keys() == []
+    hold.set()
+    assert v.call(lambda ren: v.cannula.colour) == "red"       # applied, in order, once free
+    v.close_vtk()
+
+
+def test_dragging_rotates_the_camera_about_its_focal_point_and_the_wheel_zooms(qtbot):
+    from PySide6.QtCore import QPoint, QPointF, Qt
+    from PySide6.QtGui import QWheelEvent
+    from PySide6.QtTest import QTest
+    from PySide6.QtWidgets import QApplication
+
+    v = _started_view(qtbot)
+    v.set_preset("AP")
+
+    def cam():
+        return v.call(lambda ren: (np.array(ren.GetActiveCamera().GetPosition()),
+                                   np.array(ren.GetActiveCamera().GetFocalPoint())))
+
+    pos0, fp0 = cam()
+    QTest.mousePress(v, Qt.MouseButton.LeftButton, Qt.KeyboardModifier.NoModifier, QPoint(100, 100))
+    QTest.mouseMove(v, QPoint(160, 100))
+    QTest.mouseRelease(v, Qt.MouseButton.LeftButton, Qt.KeyboardModifier.NoModifier, QPoint(160, 100))
+    pos1, fp1 = cam()
+    assert np.allclose(fp1, fp0)                                            # about the focal point
+    assert abs(np.linalg.norm(pos1 - fp1) - np.linalg.norm(pos0 - fp0)) < 1e-6 * np.linalg.norm(pos0 - fp0) + 1e-6
+    cos = np.dot(pos1 - fp1, pos0 - fp0) / np.linalg.norm(pos1 - fp1) / np.linalg.norm(pos0 - fp0)
+    assert abs(np.degrees(np.arccos(np.clip(cos, -1, 1))) - 60 * 0.4) < 1.0    # 60 px at 0.4°/px
+    ev = QWheelEvent(QPointF(100, 100), QPointF(v.mapToGlobal(QPoint(100, 100))), QPoint(0, 0), QPoint(0, 120),
+                     Qt.MouseButton.NoButton, Qt.KeyboardModifier.NoModifier, Qt.ScrollPhase.NoScrollPhase, False)
+    QApplication.sendEvent(v, ev)
+    pos2, fp2 = cam()
+    assert np.linalg.norm(pos2 - fp2) < np.linalg.norm(pos1 - fp1) / 1.05     # one notch closer
+    v.close_vtk()
+
+
+def test_no_offscreen_opengl_says_so_in_the_panel_and_nothing_hangs(qtbot, monkeypatch):
+    from console.panels import scene_thread
+
+    def broken():
+        raise RuntimeError("no EGL or OSMesa display")
+
+    monkeypatch.setattr(scene_thread, "offscreen_window", broken)
+    make_app()
+    v = View3D()
+    qtbot.addWidget(v)
+    v.resize(300, 200)
+    v.show()
+    assert v.start() is False
+    assert "no EGL or OSMesa display" in v.scene.error
+    v.set_cannula(np.zeros(3), np.array([1.0, 0.0, 0.0]))      # updates are dropped, not waited on
+    v.request_render()
+    with pytest.raises(RuntimeError, match="not running"):
+        v.pixels()
+    from console.screenshot import grab_window
+
+    assert grab_window(v, [v]).width() >= 300                 # a screenshot still comes
     v.close_vtk()

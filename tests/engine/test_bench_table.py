@@ -30,8 +30,17 @@ def test_each_row_is_judged_against_its_bar():
     assert rows["preview fps in the console during motion"]["note"] == ""   # an older result: not known
     assert rows["tracking → preview latency p95"]["pass"] is True
     assert rows["GUI thread's longest block (console, software OpenGL)"]["pass"] is False   # 50 > 33
+    assert rows["GUI thread's longest block (console, software OpenGL)"]["note"] == "hunting only"   # an older result
     assert rows["first preview after the CT is read (512×512×133)"]["pass"] is True
     assert rows["peak RSS, 512×512×400 CT rendered"]["pass"] is True
+
+
+def test_the_gui_block_is_the_longer_of_hunting_and_aligning_and_says_which():
+    doc = _doc(block=30.0)
+    doc["gui"]["phases"] = {"hunt": {"max_block_ms": 21.0}, "align": {"max_block_ms": 30.0}}
+    row = {r["measure"]: r for r in bench_table.rows(doc)}["GUI thread's longest block (console, software OpenGL)"]
+    assert row["pass"] is True and row["value"] == 30.0
+    assert row["note"] == "hunting 21.0 ms, aligning 30.0 ms"
 
 
 def test_slow_trials_come_from_their_files_and_a_missing_one_says_how_to_make_it(tmp_path):
@@ -102,3 +111,34 @@ def test_the_benchmarks_sweep_moves_at_constant_speed_within_its_range():
     assert sum(abs(x - 25.0 * dt) < 1e-9 for x in steps) >= len(steps) - 10
     assert max(steps) <= 25.0 * dt + 1e-9 and SWEEP_ORBITAL_DEG_S == 25.0 and SWEEP_ANGULAR_DEG_S == 15.0
     assert all(j["lift"] == 100.0 and j["inout"] == 10.0 and j["wigwag"] == 0.0 for j in js)
+
+
+def test_the_gui_benchmark_runs_both_phases_and_reports_the_longer_block(monkeypatch):
+    """``bench --gui-seconds`` runs the console once hunting and once aligning; its block is
+    the longer of the two (a hunt-only figure hid the 60 ms alignment blocks), and a phase that
+    failed says which."""
+    import subprocess
+    from types import SimpleNamespace
+
+    from engine.cli import bench_cmd
+
+    ran = []
+
+    def fake_run(cmd, **kw):
+        phase = cmd[cmd.index("--phase") + 1]
+        ran.append(phase)
+        block = {"hunt": 22.0, "align": 31.0}[phase]
+        return SimpleNamespace(returncode=0, stderr="", stdout=json.dumps(
+            {"phase": phase, "max_block_ms": block, "preview_fps": 35.0 if phase == "hunt" else 0.0,
+             "overlay_events": 1800, "view3d_frames": 90}))
+
+    monkeypatch.setattr(subprocess, "run", fake_run)
+    out = bench_cmd._gui_block(SimpleNamespace(gui_seconds=30.0, config=None), lambda msg: None)
+    assert ran == ["hunt", "align"]
+    assert out["max_block_ms"] == 31.0 and out["preview_fps"] == 35.0
+    assert out["phases"]["hunt"]["max_block_ms"] == 22.0 and out["phases"]["align"]["max_block_ms"] == 31.0
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: SimpleNamespace(
+        returncode=1 if "align" in cmd else 0, stderr="Traceback\nRuntimeError: no display",
+        stdout=json.dumps({"max_block_ms": 20.0, "preview_fps": 30.0})))
+    assert bench_cmd._gui_block(SimpleNamespace(gui_seconds=1.0, config=None),
+                                lambda msg: None) == {"error": "align: RuntimeError: no display"}
