@@ -45,7 +45,7 @@ class WorkflowBar(QWidget):
         self.side_group = QButtonGroup(self)
         self.side_buttons = {}
         for side, key in (("left", "Shift+L"), ("right", "Shift+R")):
-            b = QPushButton(f"{side.upper()}  [{key[-1]}]")
+            b = QPushButton(f"{side.upper()}  [\u21e7{key[-1]}]")   # ⇧R: a bare R is Reject
             b.setToolTip(f"{side} side [{key}]")
             b.setCheckable(True)
             b.setObjectName(f"side-{side}")

@@ -30,3 +30,26 @@ def test_buttons_follow_allowed_actions_and_keys_respect_them(qtbot):
     assert fired == ["capture"]
     qtbot.mouseClick(bar.buttons["capture"], Qt.MouseButton.LeftButton)
     assert fired == ["capture", "capture"]
+
+
+def test_each_key_on_a_button_is_the_one_that_fires_it_and_no_two_buttons_show_the_same(qtbot):
+    """"RIGHT [R]" beside "Reject [R]" would send a tired hand's R to the wrong button."""
+    make_app()
+    bar = WorkflowBar()
+    qtbot.addWidget(bar)
+    bar.show()
+    bar.activateWindow()
+    qtbot.waitUntil(bar.isActiveWindow, timeout=3000)
+    buttons = list(bar.buttons.values()) + list(bar.side_buttons.values())
+    shown = [b.text().rsplit("[", 1)[1].rstrip("]") for b in buttons]
+    assert len(set(shown)) == len(shown), shown
+    assert bar.side_buttons["right"].text().endswith("[\u21e7R]")
+    sides, fired = [], []
+    bar.side_selected.connect(sides.append)
+    bar.action.connect(fired.append)
+    allowed = {name: (True, "") for name in ACTIONS}
+    bar.update_state(allowed, "left", "ap", {})
+    qtbot.keyClick(bar, Qt.Key.Key_R, Qt.KeyboardModifier.ShiftModifier)   # ⇧R: the right side
+    assert sides == ["right"] and fired == []
+    qtbot.keyClick(bar, Qt.Key.Key_R)                                      # R alone: reject
+    assert fired == ["reject"] and sides == ["right"]
