@@ -58,11 +58,11 @@ class ConsoleApp:
         self.splash = show_splash()
         self.win.show()
         self.splash.finish(self.win)
-        self.win.view3d.start()
-        # the DRR kernels load while the CT is read: the first preview does not wait for them
         from engine import thread_priority
 
-        thread_priority.configure(self.cfg.threads.background_nice)
+        thread_priority.configure(self.cfg.threads.background_nice)   # before any worker starts
+        self.win.view3d.start()                # its thread and llvmpipe's at the background level
+        # the DRR kernels load while the CT is read: the first preview does not wait for them
 
         def warm():                       # its OpenMP team inherits the lowered priority
             thread_priority.background()
@@ -278,6 +278,8 @@ def run_console(cfg: Config, screenshot: str | None = None) -> int:
     capp.start()
     _timer = quit_on_signals(app)    # noqa: F841 - alive while the loop runs
     rc = app.exec()
-    capp.shutdown()
-    capp.win.view3d.close_vtk()
+    try:
+        capp.shutdown()
+    finally:
+        capp.win.view3d.close_vtk()
     return rc

@@ -426,7 +426,12 @@ class ConsoleController(QObject):
 
     def on_tool(self, ev: ToolPoseEvent):
         now = time.perf_counter()
-        if now - self._last_tool_3d > self.win.view3d.min_interval_s and ev.tip_pre is not None:
+        if ev.tip_pre is None:             # lost, stale or not registered: no cannula at an old pose
+            if self._drawn_tool is not None:
+                self._drawn_tool = None
+                self.win.view3d.set_cannula(None, None)
+            return
+        if now - self._last_tool_3d > self.win.view3d.min_interval_s:
             last = self._drawn_tool
             moved = (last is None or np.linalg.norm(ev.tip_pre - last[0]) > CANNULA_REDRAW_MM
                      or np.degrees(np.arccos(np.clip(ev.axis_pre @ last[1], -1, 1))) > CANNULA_REDRAW_DEG)

@@ -33,6 +33,7 @@ class View3D(QWidget):
     """The 3D panel. ``renders`` / ``longest_render_ms``: the scene thread's frames."""
 
     frame_ready = Signal(object)           # emitted on the scene thread; received on the GUI thread
+    scene_error = Signal(str)              # likewise: a frame failed, or the scene thread ended
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -43,14 +44,18 @@ class View3D(QWidget):
         self._frame_array: np.ndarray | None = None
         self.frames_shown = 0
         self.frame_ready.connect(self._show_frame, Qt.ConnectionType.QueuedConnection)
+        self.scene_error.connect(self._show_error, Qt.ConnectionType.QueuedConnection)
+        self.error_text: str | None = None     # said over the last frame while it is not current
         from engine import thread_priority
 
         from console.panels.scene3d import Cannula
 
         self.cannula = Cannula()                # handed to the scene thread, which alone uses it
         self.cannula.set_visible(False)
-        self.scene = SceneThread(self.frame_ready.emit, background=thread_priority.background, setup=self._build)
+        self.scene = SceneThread(self.frame_ready.emit, background=thread_priority.background, setup=self._build,
+                                 on_error=self.scene_error.emit)
         self.bone_actor = None                 # the scene thread's; read it only through call()
+        self._bone_poly = None
         self._bone_wanted = True
         self._cannula_shown = False
         self._traj_colour: str | None = None
@@ -134,9 +139,25 @@ class View3D(QWidget):
         if self._started and not self._closed:
             self.scene.resize(*self._pixel_size())
 
+    def _show_error(self, message: str) -> None:
+        if not self._closed:
+            self.error_text = message
+            self.update()
+
+    def _stale(self) -> str | None:
+        """Why the frame shown is not the scene now (None: it is, or nothing is shown)."""
+        if self._closed or not self._started:
+            return None
+        if self.scene.error or not self.scene.alive():
+            return self.scene.error or "the 3D scene thread stopped"
+        if self.scene.failures > 0:
+            return self.error_text or "a frame failed"
+        return None
+
     def _show_frame(self, frame: np.ndarray) -> None:
         if self._closed:
             return
+        self.error_text = None
         h, w, _ = frame.shape
         self._frame_array = frame
         self._frame = QImage(frame.data, w, h, 3 * w, QImage.Format.Format_RGB888)
@@ -153,11 +174,18 @@ class View3D(QWidget):
                            f"3D view unavailable: {self.scene.error}")
         else:
             p.drawImage(QRectF(self.rect()), self._frame)
+            why = self._stale()
+            if why:                            # a frozen picture must not pass for a live one
+                band = self.rect().adjusted(0, 0, 0, -(self.height() - min(self.height(), 64)))
+                p.fillRect(band, QColor(213, 94, 0))
+                p.setPen(QColor(255, 255, 255))
+                p.drawText(band.adjusted(8, 0, -8, 0), Qt.AlignmentFlag.AlignCenter | Qt.TextFlag.TextWordWrap,
+                           f"3D VIEW STOPPED — NOT CURRENT: {why}")
         p.end()
 
     def pixels(self, timeout: float = 10.0) -> np.ndarray:
         """The scene rendered now at the widget's size, (H, W, 3) uint8, top row first."""
-        return self.scene.render_now(timeout)
+        return self.scene.render_now(timeout).copy()      # the panel's QImage keeps the original
 
     def call(self, fn, timeout: float = 10.0):
         """``fn(renderer)`` on the scene thread; its result."""
@@ -190,8 +218,23 @@ class View3D(QWidget):
             self._camera(lambda cam, ren: _pan(cam, dx / h, dy / h))
 
     def mouseReleaseEvent(self, ev):
+        self._end_drag()
+
+    def _end_drag(self):
         self._drag = None
         self.scene.min_interval_s = getattr(self, "_min_interval", 1 / 3.0)
+
+    def hideEvent(self, ev):
+        """Hidden (another image full screen): no frames, and a drag whose release never came ends."""
+        super().hideEvent(ev)
+        self._end_drag()
+        self.scene.set_paused(True)
+
+    def showEvent(self, ev):
+        super().showEvent(ev)
+        self.scene.set_paused(False)
+        if self._started and not self._closed:
+            self.scene.request()
 
     def wheelEvent(self, ev):
         steps = ev.angleDelta().y() / 120.0
@@ -228,6 +271,7 @@ class View3D(QWidget):
             actor.SetVisibility(wanted and self._bone_wanted)
             ren.AddActor(actor)
             self.bone_actor = actor
+            self._bone_poly = poly             # held here: its last reference goes on this thread
 
         self.scene.post(task)
         self.set_preset("Surgeon")
@@ -266,7 +310,7 @@ class View3D(QWidget):
                     ren.AddActor(a)
                 self._items[key] = list(actors)
 
-        self.scene.post(task)
+        self.scene.post(task, render=True)
 
     def set_shot(self, key: str, frustum, image_u8):
         """Show (or replace) an accepted shot's frustum with its image on the detector plane."""
@@ -297,7 +341,7 @@ class View3D(QWidget):
             if changed:
                 self.cannula.set_visible(shown)
 
-        self.scene.post(task)
+        self.scene.post(task, render=True)
 
     def cannula_shown(self) -> bool:
         return self._cannula_shown

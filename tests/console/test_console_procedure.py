@@ -189,6 +189,37 @@ def test_stale_marker_shows_the_banner_and_freezes_the_preview(console, qtbot):
     qtbot.waitUntil(lambda: not c.win.drr_panel.banner.isVisible(), timeout=5000)
 
 
+def test_a_lost_cannula_leaves_the_3d_view_and_comes_back(console, qtbot):
+    """The 2D overlays hide an untracked cannula; the 3D view must not keep it at its last pose."""
+    c = console
+    v = c.win.view3d
+    qtbot.waitUntil(v.cannula_shown, timeout=10000)
+    c.stack.sim_or.set_visible(c.stack.cfg.markers.tool, False)
+    qtbot.waitUntil(lambda: not v.cannula_shown(), timeout=5000)
+    assert not v.call(lambda ren: any(a.GetVisibility() for a in v.cannula.actors))
+    c.stack.sim_or.set_visible(c.stack.cfg.markers.tool, True)
+    qtbot.waitUntil(v.cannula_shown, timeout=5000)
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="per-thread nice is Linux's")
+def test_the_console_s_3d_renderer_runs_below_the_gui_thread(qtbot, tmp_path, phantom):
+    """ConsoleApp sets the background level before the 3D view's thread starts (started
+    first, it ran level with the GUI thread, and so did llvmpipe's threads)."""
+    import threading
+
+    from engine import thread_priority as tp
+
+    vol, plans = phantom
+    cfg = console_config(tmp_path)
+    assert cfg.threads.background_nice > 0
+    try:
+        with running_console(qtbot, cfg, tmp_path / "s", LoadedCT(vol, plans, "phantom 2 mm")) as capp:
+            tid = capp.win.view3d.call(lambda ren: threading.get_native_id())
+            assert tp.thread_nice(tid) == min(19, tp.thread_nice() + cfg.threads.background_nice)
+    finally:
+        tp.configure(0)
+
+
 def bead_volume(vol: Volume, centre_lps, radius_mm=3.0, hu=30000.0) -> Volume:
     """The phantom with a metal bead (a sphere) centred on a voxel centre near ``centre_lps``."""
     ijk = np.round(vol.lps_to_index(centre_lps)).astype(int)

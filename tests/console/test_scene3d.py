@@ -10,13 +10,18 @@ from engine.geometry import intrinsics, look_at
 from engine.presentation import frustum
 
 
-def test_texture_seen_from_the_source_is_upright(qtbot):
+def _started_view(qtbot, size=(400, 300)):
     make_app()
     v = View3D()
     qtbot.addWidget(v)
-    v.resize(400, 400)
+    v.resize(*size)
     v.show()
-    v.start()
+    assert v.start()
+    return v
+
+
+def test_texture_seen_from_the_source_is_upright(qtbot):
+    v = _started_view(qtbot, (400, 400))
     K = intrinsics(500.0, 49.5, 49.5)
     T = look_at([0, 0, -800], [0, 0, 200], up_hint=[0, 1, 0])
     img = np.zeros((100, 100), np.uint8)
@@ -44,12 +49,7 @@ def test_texture_seen_from_the_source_is_upright(qtbot):
 def test_texture_seen_from_behind_the_detector_is_not_drawn(qtbot):
     """From behind its detector an image would be mirrored (left for right) and would hide the
     bone from a camera on that side: only the source's side shows it, the frustum stays."""
-    make_app()
-    v = View3D()
-    qtbot.addWidget(v)
-    v.resize(400, 400)
-    v.show()
-    v.start()
+    v = _started_view(qtbot, (400, 400))
     K = intrinsics(500.0, 49.5, 49.5)
     T = look_at([0, 0, -800], [0, 0, 200], up_hint=[0, 1, 0])
     img = np.full((100, 100), 255, np.uint8)
@@ -79,12 +79,7 @@ def test_cannula_moves_and_takes_the_verdict_colour_in_place(qtbot):
     actors, mappers or shaders per tracker update), and the frame shows the new place and colour."""
     from console.panels.scene3d import TRAJECTORY_RGB
 
-    make_app()
-    v = View3D()
-    qtbot.addWidget(v)
-    v.resize(400, 400)
-    v.show()
-    v.start()
+    v = _started_view(qtbot, (400, 400))
 
     def look(ren):
         cam = ren.GetActiveCamera()
@@ -121,16 +116,6 @@ def test_cannula_moves_and_takes_the_verdict_colour_in_place(qtbot):
     v.set_cannula(None, None)
     assert not v.cannula_shown() and not len(line_rows(TRAJECTORY_RGB["green"])[0])
     v.close_vtk()
-
-
-def _started_view(qtbot, size=(400, 300)):
-    make_app()
-    v = View3D()
-    qtbot.addWidget(v)
-    v.resize(*size)
-    v.show()
-    assert v.start()
-    return v
 
 
 def test_frames_come_from_the_scene_thread_and_the_widget_paints_them(qtbot):
@@ -229,3 +214,116 @@ def test_no_offscreen_opengl_says_so_in_the_panel_and_nothing_hangs(qtbot, monke
 
     assert grab_window(v, [v]).width() >= 300                 # a screenshot still comes
     v.close_vtk()
+
+
+@pytest.fixture
+def view(qtbot):
+    """A started 3D view, closed after the test whatever its outcome (no leaked scene thread)."""
+    v = _started_view(qtbot)
+    yield v
+    v.close_vtk()
+
+
+def test_a_scene_change_brings_its_own_frame(view, qtbot):
+    """Removing a shot or moving the patient marker shows in the panel without anything else
+    asking for a frame (a stale frustum of the other side must not stay on screen)."""
+    v = view
+    K = intrinsics(500.0, 49.5, 49.5)
+    T = look_at([0, 0, -800], [0, 0, 200], up_hint=[0, 1, 0])
+    v.set_shot("ap", frustum(T, K, 100, 100, 1000.0), np.full((100, 100), 255, np.uint8))
+    v.set_preset("AP")
+    with_shot = v.pixels()
+    qtbot.waitUntil(lambda: v._frame_array is not None and np.array_equal(v._frame_array, with_shot), timeout=5000)
+    v.clear_shot("ap")
+    qtbot.waitUntil(lambda: not np.array_equal(v._frame_array, with_shot), timeout=3000)
+    assert np.array_equal(v._frame_array, v.pixels())          # what is shown is the scene now
+    before = v._frame_array
+    v.set_patient_marker(np.eye(4))
+    qtbot.waitUntil(lambda: not np.array_equal(v._frame_array, before), timeout=3000)
+
+
+def test_a_failing_frame_is_said_over_the_last_one(view, qtbot):
+    """A frozen 3D picture must not pass for a live one: when frames fail, the panel says so
+    over the last frame; the next good frame takes the warning away."""
+    from tests.console.test_image_panel import qimage_to_array
+
+    v = view
+    v.set_preset("AP")
+    v.pixels()
+    qtbot.waitUntil(lambda: v.frames_shown > 0, timeout=5000)
+
+    def warned():
+        """The share of the top band in the warning's orange (its text is white)."""
+        a = qimage_to_array(v.grab().toImage())[2:40, :].reshape(-1, 3).astype(int)
+        return float(np.mean(np.all(np.abs(a - (213, 94, 0)) < 25, axis=1)))
+
+    assert warned() < 0.05
+    reader = v.call(lambda ren: v.scene._w2i)
+    v.scene.post(lambda: setattr(v.scene, "_w2i", None), render=True)       # the next frame raises
+    qtbot.waitUntil(lambda: v.scene.failures > 0 and v.error_text is not None, timeout=5000)
+    qtbot.wait(50)
+    assert warned() > 0.5
+    v.scene.post(lambda: setattr(v.scene, "_w2i", reader), render=True)
+    qtbot.waitUntil(lambda: v.scene.failures == 0 and v.error_text is None, timeout=5000)
+    qtbot.wait(50)
+    assert warned() < 0.05
+
+
+def test_a_hidden_panel_renders_nothing_until_shown(view, qtbot):
+    v = view
+    v.pixels()
+    v.hide()
+    n = v.renders
+    for _ in range(5):
+        v.request_render()
+        qtbot.wait(60)
+    qtbot.wait(400)
+    assert v.renders == n
+    v.show()
+    qtbot.waitUntil(lambda: v.renders > n, timeout=3000)
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="per-thread nice is Linux's")
+def test_the_scene_thread_and_its_software_renderer_run_at_background_priority(qtbot):
+    import os
+    import threading
+
+    from engine import thread_priority as tp
+
+    def pipes():
+        names = {int(t): open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")}
+        return {t for t, name in names.items() if name.startswith("llvmpipe")}
+
+    before = pipes()
+    tp.configure(7)
+    v = None
+    try:
+        v = _started_view(qtbot)
+        tid = v.call(lambda ren: threading.get_native_id())
+        base = tp.thread_nice()
+        assert tp.thread_nice(tid) == min(19, base + 7)
+        mine = pipes() - before                        # the renderer's threads for this view's context
+        assert all(tp.thread_nice(t) == min(19, base + 7) for t in mine), {t: tp.thread_nice(t) for t in mine}
+    finally:
+        tp.configure(0)
+        if v is not None:
+            v.close_vtk()
+
+
+def test_no_working_opengl_is_an_error_not_a_crash(tmp_path):
+    """EGL with no vendor library and no OSMesa: rendering into such a window segfaults VTK;
+    the window is checked first, so the caller gets an error it can show (or a window that works)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    env["__EGL_VENDOR_LIBRARY_FILENAMES"] = str(tmp_path / "none.json")
+    code = ("from console.panels.scene_thread import offscreen_window\n"
+            "try:\n    rw, name = offscreen_window(); print('WINDOW', name, rw.GetInitialized())\n"
+            "except RuntimeError as e:\n    print('ERROR', e)\n")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
+                       cwd=str(__import__("pathlib").Path(__file__).resolve().parents[2]))
+    assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
+    out = r.stdout.strip().splitlines()[-1]
+    assert out.startswith("ERROR no offscreen OpenGL window") or out.endswith(" 1"), out
