@@ -6,8 +6,12 @@ updates; fast enough that nearly every update asks for a new preview frame) for
 ``--seconds``, while a 10 ms timer on the GUI thread records the longest gap between its
 ticks (``GuiBlockMeter``). Captures one shot half-way so the shot's path is exercised too.
 ``--phase align`` measures the alignment instead: the three views accepted, the cannula moved
-by hand with its trajectory redrawn live on all three. Prints one JSON object: the block, the
-preview frames shown and asked for per second, the overlay updates received.
+by hand with its trajectory redrawn live on all three. The console runs its own event loop
+(``app.exec()``) and the simulated hand moves the C-arm or cannula from a thread of its own,
+as tracker input arrives in the OR; ``--hand-on-gui`` moves them from the GUI thread in a
+``processEvents()`` loop instead (the method before 2026-12-22: its 2 ms sleeps and the hand's
+own work counted as GUI time). Prints one JSON object: the block, the preview frames shown and
+asked for per second, the overlay updates received.
 
     xvfb-run -a python bench/gui_block.py --seconds 30
 """
@@ -73,6 +77,8 @@ def main() -> int:
     ap.add_argument("--phase", choices=("hunt", "align"), default="hunt",
                     help="hunt: the C-arm swept, a shot half-way (default); align: AP, inlet and teardrop "
                          "accepted first, then the cannula moved by hand with its trajectory live on all three")
+    ap.add_argument("--hand-on-gui", action="store_true",
+                    help="move the C-arm / cannula from the GUI thread in a processEvents loop (the old method)")
     args = ap.parse_args()
     from engine.bench_latency import hunting_sweep
     from engine.ct.phantom import view_direction, view_target
@@ -102,23 +108,50 @@ def main() -> int:
     v3.longest_render_ms, renders0 = 0.0, v3.renders
     cpu0 = time.thread_time()          # the GUI thread's own CPU time (less load-dependent)
     frames0, asked0, overlays0 = c.frames, len(asked), c.overlay_events
+    def move(t):
+        if args.phase == "align":             # a hand aligning the cannula: a few degrees, a few mm
+            stack.sim.place_cannula("left", 35 + 3 * math.sin(1.3 * t), 25 + 3 * math.sin(0.9 * t),
+                                    depth=-40 + 10 * math.sin(0.7 * t))
+        else:
+            stack.sim_or.set_carm(**hunting_sweep(base, t))
+
     t0 = time.monotonic()
-    next_move = t0
-    shot = False
-    while (t := time.monotonic() - t0) < args.seconds:
-        if time.monotonic() >= next_move:
-            if args.phase == "align":         # a hand aligning the cannula: a few degrees, a few mm
-                stack.sim.place_cannula("left", 35 + 3 * math.sin(1.3 * t), 25 + 3 * math.sin(0.9 * t),
-                                        depth=-40 + 10 * math.sin(0.7 * t))
-            else:
-                stack.sim_or.set_carm(**hunting_sweep(base, t))
-            next_move += 1 / 60
-        if args.phase == "hunt" and not shot and t > args.seconds / 2:
-            stack.procedure.do("capture")
-            shot = True
-        app.processEvents()
-        time.sleep(0.002)
-    out = {"seconds": args.seconds, "phase": args.phase, "max_block_ms": c.block_meter.max_block_s * 1e3,
+    if args.hand_on_gui:
+        next_move = t0
+        shot = False
+        while (t := time.monotonic() - t0) < args.seconds:
+            if time.monotonic() >= next_move:
+                move(t)
+                next_move += 1 / 60
+            if args.phase == "hunt" and not shot and t > args.seconds / 2:
+                stack.procedure.do("capture")
+                shot = True
+            app.processEvents()
+            time.sleep(0.002)
+    else:
+        import threading
+
+        from PySide6.QtCore import QTimer
+
+        done = threading.Event()
+
+        def hand():                           # 60 Hz, as a tracker's poses arrive
+            k = 0
+            while not done.is_set():
+                move(time.monotonic() - t0)
+                k += 1
+                done.wait(max(0.0, t0 + k / 60 - time.monotonic()))
+
+        th = threading.Thread(target=hand, name="bench-hand", daemon=True)
+        th.start()
+        if args.phase == "hunt":
+            QTimer.singleShot(int(args.seconds * 500), lambda: stack.procedure.do("capture"))
+        QTimer.singleShot(int(args.seconds * 1000), app.quit)
+        app.exec()
+        done.set()
+        th.join(2)
+    out = {"seconds": args.seconds, "phase": args.phase, "hand": "gui" if args.hand_on_gui else "thread",
+           "max_block_ms": c.block_meter.max_block_s * 1e3,
            "overlay_events": c.overlay_events - overlays0,
            "preview_frames": c.frames - frames0, "preview_fps": (c.frames - frames0) / args.seconds,
            "preview_requests_per_s": (len(asked) - asked0) / args.seconds,
