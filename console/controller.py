@@ -141,7 +141,8 @@ class ConsoleController(QObject):
         self.target_view: TargetViewEvent | None = None
         self.stored_view: StoredViewEvent | None = None
         self.verdict_colour: str | None = None
-        win.backend_label.setText(f"backend {stack.projector.backend}" if stack.projector else "backend —")
+        self.backend = stack.projector.backend if stack.projector else "—"
+        win.render_label.setText(f"DRR {self.backend}")
         if win.demo_controls is not None and stack.sim is not None:
             dc = win.demo_controls
             self._link(dc.carm_changed, self.on_carm_controls)
@@ -389,7 +390,7 @@ class ConsoleController(QObject):
             latency_ms = (self.stack.engine.clock() - ev.t_tracking) * 1e3
             set_text(p.info, f"{'AT REST · full quality' if ev.still else 'MOVING · coarse'} · "
                              f"{self.fps:4.1f} fps · render {ev.render_s * 1e3:.0f} ms")
-            set_text(self.win.render_label, f"render {ev.render_s * 1e3:.0f} ms")
+            set_text(self.win.render_label, f"DRR {self.backend} {ev.render_s * 1e3:.0f} ms")
             set_text(self.win.latency_label,
                      f"latency {latency_ms:.0f} ms" if 0 <= latency_ms < 10_000 else "latency —")
         # the live frustum follows the C-arm once it rests: redrawing 3D during the hunt

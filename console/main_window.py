@@ -201,15 +201,20 @@ class MainWindow(QMainWindow):
             lab = QLabel(f"{name}: —")
             sb.addWidget(lab)
             self.marker_labels[role] = lab
-        self.render_label = QLabel("render —")
+        self.render_label = QLabel("DRR —")              # the DRR backend and its last frame's time
         self.latency_label = QLabel("latency —")
-        self.backend_label = QLabel("backend —")
         self.clock_label = QLabel("")
         self.registration_label = QLabel("registration —")
         self.status_text = QLabel("Starting ...")
-        for w in (self.render_label, self.latency_label, self.backend_label, self.clock_label,
-                  self.registration_label):
+        for w in (self.render_label, self.latency_label, self.clock_label, self.registration_label):
             sb.addWidget(w)
+        # a narrow screen cuts the informative read-outs first, never the marker states, the
+        # registration or the research-use label (at 1280 px these were pushed off the edge)
+        for w in (self.render_label, self.latency_label, self.clock_label):
+            w.setMinimumWidth(1)
+        for w in self.marker_labels.values():
+            w.setSizePolicy(QSizePolicy.Policy.Fixed, QSizePolicy.Policy.Preferred)
+        self.registration_label.setSizePolicy(QSizePolicy.Policy.Fixed, QSizePolicy.Policy.Preferred)
         # the free message takes what is left (cut short, never squeezing the read-outs)
         self.status_text.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         sb.addWidget(self.status_text, 1)
@@ -217,7 +222,9 @@ class MainWindow(QMainWindow):
         self.progress.setRange(0, 100)
         self.progress.setMaximumWidth(220)
         sb.addPermanentWidget(self.progress)
-        sb.addPermanentWidget(QLabel("RESEARCH USE ONLY"))
+        self.research_label = QLabel("RESEARCH USE ONLY")
+        self.research_label.setSizePolicy(QSizePolicy.Policy.Fixed, QSizePolicy.Policy.Preferred)
+        sb.addPermanentWidget(self.research_label)
 
     def _make_menus(self):
         m = self.menuBar().addMenu("&File")

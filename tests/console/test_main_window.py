@@ -189,3 +189,24 @@ def test_demo_controls_show_every_value_inside_the_dock(qtbot):
     for lab in values:                                  # each value's text ends inside the dock
         end = lab.mapToGlobal(lab.rect().topLeft()).x() + lab.fontMetrics().horizontalAdvance(lab.text())
         assert lab.isVisible() and end <= right + 1, (lab.text(), end, right)
+
+
+@pytest.mark.parametrize("size", [(1920, 1080), (1280, 800)])
+def test_status_bar_never_cuts_research_use_only_or_the_marker_states(qtbot, size):
+    """A narrow screen cuts the informative read-outs (render ms, latency, backend), never the
+    research-use label, the three marker states or the registration."""
+    w = window_at(qtbot, size)
+    for role, lab in w.marker_labels.items():
+        lab.setText(f"<span style='color:#0f0'>●</span> {role} stale")
+    w.registration_label.setText("registration: from X-rays")
+    w.render_label.setText("DRR cpu 904 ms (coarse 128 px)")
+    w.latency_label.setText("latency 1094 ms")
+    w.clock_label.setText("tracker clock +3600.000 s · jitter 1.0 ms")
+    qtbot.wait(50)
+    import re
+
+    sb = w.statusBar()
+    for lab in [*w.marker_labels.values(), w.registration_label, w.research_label]:
+        r = lab.geometry()
+        need = lab.fontMetrics().horizontalAdvance(re.sub("<[^>]+>", "", lab.text()))
+        assert r.right() < sb.width() and r.width() >= need, (lab.text(), r, need, sb.width())
