@@ -254,7 +254,7 @@ def quit_on_signals(app, on_signal=None):
 
 def run_console(cfg: Config, screenshot: str | None = None) -> int:
     """Open the console; with ``screenshot``, save a composed screenshot once the CT shows
-    and the first preview arrived (or after 10 s), then exit."""
+    and the first preview arrived (or after 90 s), then exit."""
     from PySide6.QtCore import QTimer
 
     from console.screenshot import save_screenshot
@@ -270,7 +270,9 @@ def run_console(cfg: Config, screenshot: str | None = None) -> int:
             c = capp.controller
             waited = getattr(when_ready, "n", 0)
             when_ready.n = waited + 1
-            if (c is not None and c.frames > 0) or waited > 100 or capp.stack is None:
+            # the first run on a machine compiles the DRR kernels (~30 s): wait up to 90 s for a
+            # preview rather than shoot a black panel
+            if (c is not None and c.frames > 0) or waited > 900 or capp.stack is None:
                 QTimer.singleShot(300, shoot)
             else:
                 QTimer.singleShot(100, when_ready)

@@ -187,8 +187,9 @@ class MainWindow(QMainWindow):
         self.guidance.set_scale(scale)
         self.assessment.set_scale(scale)
         for b in (*self.return_buttons.values(), self.register_button):
-            b.setMinimumHeight(max(40, int(round(52 * scale))))
-            b.setStyleSheet(f"font-size: {max(12, int(round(17 * scale)))}px; padding: 2px;")
+            px = max(40, int(round(52 * scale)))
+            b.setMinimumHeight(px)               # and in the style sheet, whose min-height wins
+            b.setStyleSheet(f"font-size: {max(12, int(round(17 * scale)))}px; padding: 2px; min-height: {px - 8}px;")
         if self.demo_dock is not None:
             self.demo_dock.setMaximumWidth(int(round(290 * max(scale, 0.8))))
         for b in self.preset_buttons.values():
@@ -260,18 +261,22 @@ class MainWindow(QMainWindow):
         self.progress.show()
         self.progress.setValue(int(round(100 * fraction)))
         self.status_text.setText(text)
+        self._progress_text = text
 
     def on_ct_loaded(self, ct):
         """The CT is read (its surface still being extracted: the progress bar stays)."""
         self.ct = ct
         v = ct.volume
-        self.status_text.setText(f"CT: {ct.label}  {v.shape[0]}×{v.shape[1]}×{v.shape[2]} voxels, "
-                                 f"{'×'.join(f'{s:.2g}' for s in v.spacing)} mm")
+        self._ct_text = (f"CT: {ct.label}  {v.shape[0]}×{v.shape[1]}×{v.shape[2]} voxels, "
+                         f"{'×'.join(f'{s:.2g}' for s in v.spacing)} mm")
+        self.status_text.setText(self._ct_text)
 
     def on_surface(self, poly):
         """The bone surface for the 3D view is ready."""
         self.view3d.set_bone_surface(poly)
         self.progress.hide()
+        if self.status_text.text() == getattr(self, "_progress_text", None):   # not "Extracting ..." for ever
+            self.status_text.setText(getattr(self, "_ct_text", ""))
         self.ready.emit()
 
     def on_ct_failed(self, message: str):

@@ -548,7 +548,8 @@ class Procedure:
             returning_to=self.guidance.returning_to,
             prompt=self.xray_registration.prompt(wf.active, step, "pending" if pending else wf.view_state(), allowed)
             or prompt(wf.active, side.step if side else None, "pending" if pending else wf.view_state(),
-                      bool(side and side.drill == "drilling"), side.carm_view if side else None, can_shoot),
+                      bool(side and side.drill == "drilling"), side.carm_view if side else None, can_shoot,
+                      both_done={"left", "right"} <= set(summaries)),
             focus=focus(side.step if side else None),
             side_summary=MappingProxyType(wf.summary(wf.active)) if wf.active else None)
         self._state = st

@@ -19,8 +19,8 @@ def focus(step: Optional[str]) -> str:
 
 
 def prompt(side: Optional[str], step: Optional[str], view_state: Optional[str], drilling: bool,
-           verify_view: Optional[str] = None, capture_from_console: bool = True) -> str:
-    """The next thing to do, one line."""
+           verify_view: Optional[str] = None, capture_from_console: bool = True, both_done: bool = False) -> str:
+    """The next thing to do, one line. ``both_done``: the left and the right side are done."""
     take = "Capture" if capture_from_console else "take the X-ray at the C-arm"
     if side is None:
         return "Select the side: LEFT or RIGHT"
@@ -41,5 +41,7 @@ def prompt(side: Optional[str], step: Optional[str], view_state: Optional[str], 
             return "Accept or Reject the verification shot"
         return f"Verify: find the {v} view, {take}, Accept"
     if step == "done":
+        if both_done:
+            return "Both sides complete — export the report (File menu)"
         return f"{side.upper()} side complete — select the other side, or export the report"
     return ""

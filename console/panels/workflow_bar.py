@@ -6,7 +6,7 @@ not) and enables buttons from it; clicks are forwarded as ``action(name)``. GUI 
 
 from __future__ import annotations
 
-from PySide6.QtCore import Qt, Signal
+from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (QButtonGroup, QGridLayout, QHBoxLayout, QLabel, QPushButton,
                                QVBoxLayout, QWidget)
@@ -29,6 +29,7 @@ _STEP_STYLE = ("QLabel {{ border-radius: 8px; padding: {pad}px 10px; font-size: 
                " background: {bg}; color: {fg}; border: 2px solid {border}; }}")
 # a gloved finger on a touch screen: ≥ 20 mm ≈ 72 px on a 24" 1080p panel (or-console-ux.md)
 BUTTON_PX = 72
+REASON_S = 8.0              # a refused key's reason stays this long under the buttons
 
 
 class WorkflowBar(QWidget):
@@ -56,7 +57,7 @@ class WorkflowBar(QWidget):
             QShortcut(QKeySequence(key), self, activated=b.click)
         lay.addLayout(sides)
         steps = QVBoxLayout()
-        steps.setSpacing(4)
+        steps.setSpacing(3)
         self.step_labels = {}
         for key, name in STEPS:
             lab = QLabel(name)
@@ -76,9 +77,13 @@ class WorkflowBar(QWidget):
             grid.addWidget(b, i // 2, i % 2)
             self.buttons[name] = b
         lay.addLayout(grid)
-        self.reason = QLabel("")
+        self.reason = QLabel("")              # why a key did nothing: shown a while, then gone
         self.reason.setWordWrap(True)
+        self.reason.hide()                     # its room goes to the guidance below until needed
         lay.addWidget(self.reason)
+        self._reason_timer = QTimer(self)
+        self._reason_timer.setSingleShot(True)
+        self._reason_timer.timeout.connect(lambda: (self.reason.setText(""), self.reason.hide()))
         self._scale = 1.0
         self._compact_steps = False
         self._last = ({}, None, None, {})
@@ -96,7 +101,9 @@ class WorkflowBar(QWidget):
         font = int(round(20 * self._scale))
         for b in [*self.buttons.values(), *self.side_buttons.values()]:
             b.setMinimumHeight(px)
-            b.setStyleSheet(f"font-size: {font}px; padding: 8px 6px;")   # two fit a column beside a scroll bar
+            # a style sheet's min-height wins over setMinimumHeight (the theme's 36 px made these
+            # 56 px high): the content's height is the button's less 8 + 8 padding and 2 + 2 border
+            b.setStyleSheet(f"font-size: {font}px; padding: 8px 6px; min-height: {px - 20}px;")  # two fit a column
         self.reason.setStyleSheet(f"color: #c9a94a; font-size: {int(round(18 * self._scale))}px;")
         self.update_state(*self._last)
 
@@ -106,6 +113,8 @@ class WorkflowBar(QWidget):
             b.click()
         else:
             self.reason.setText(f"{ACTIONS[name][0]}: {b.toolTip() or 'not available now'}")
+            self.reason.show()
+            self._reason_timer.start(int(REASON_S * 1000))
 
     def update_state(self, allowed: dict, side: str | None, step: str | None, counts: dict):
         """``allowed``: action -> (bool, reason); ``counts``: step -> shots of that step."""
@@ -121,7 +130,7 @@ class WorkflowBar(QWidget):
             lab = self.step_labels[key]
             lab.setText(f"{name}   ·   {n} shot{'s' if n != 1 else ''}" if key != "drill" else name)
             current = key == step
-            style = _STEP_STYLE.format(font=int(round(21 * self._scale)), pad=int(round(5 * self._scale)),
+            style = _STEP_STYLE.format(font=int(round(21 * self._scale)), pad=int(round(2 * self._scale)),
                                        bg="#2456b8" if current else "#1b1f24",
                                        fg="#ffffff" if current else "#9aa0a6",
                                        border="#6d9cff" if current else "#2a2e33")

@@ -210,3 +210,34 @@ def test_status_bar_never_cuts_research_use_only_or_the_marker_states(qtbot, siz
         r = lab.geometry()
         need = lab.fontMetrics().horizontalAdvance(re.sub("<[^>]+>", "", lab.text()))
         assert r.right() < sb.width() and r.width() >= need, (lab.text(), r, need, sb.width())
+
+
+@pytest.mark.parametrize("size", [(1920, 1080), (1280, 800)])
+def test_touch_buttons_are_as_high_as_promised(qtbot, size):
+    """20 mm for a finger (or-console-ux.md: 72 px at 1080 lines); the theme's style sheet must
+    not shrink them (its min-height once made them 56 px)."""
+    from console.panels.workflow_bar import BUTTON_PX
+
+    w = window_at(qtbot, size)
+    qtbot.wait(50)
+    scale = w.ui_scale
+    bar = w.workflow_bar
+    want = max(48, int(round(BUTTON_PX * scale)))
+    for b in [*bar.buttons.values(), *bar.side_buttons.values()]:
+        assert b.height() >= want, (b.text(), b.height(), want)
+    for b in w.return_buttons.values():
+        assert b.height() >= max(40, int(round(52 * scale))), (b.text(), b.height())
+
+
+def test_the_status_line_does_not_say_extracting_once_the_surface_is_in(window):
+    vol = ellipsoid_volume()
+    window.on_ct_loaded(LoadedCT(vol, None, "test"))
+    window.on_progress(0.5, "Extracting bone surface ...")
+    assert window.status_text.text() == "Extracting bone surface ..." and window.progress.isVisible()
+    window.on_surface(bone_surface(vol.hu, vol.affine))
+    assert window.status_text.text().startswith("CT: test") and not window.progress.isVisible()
+    window.status_text.setText("Capture stopped: disk full")    # a later message is not overwritten
+    window.on_progress(1.0, "Extracting bone surface ...")
+    window.status_text.setText("Capture stopped: disk full")
+    window.on_surface(bone_surface(vol.hu, vol.affine))
+    assert window.status_text.text() == "Capture stopped: disk full"

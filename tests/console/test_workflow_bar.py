@@ -24,8 +24,9 @@ def test_buttons_follow_allowed_actions_and_keys_respect_them(qtbot):
     assert bar.step_labels["inlet"].property("current") is True
     assert "2 shots" in bar.step_labels["ap"].text() and "1 shot" in bar.step_labels["inlet"].text()
     assert "[C]" in bar.buttons["capture"].text()          # the key is shown on the button
+    assert not bar.reason.isVisible()                        # no room taken until there is a reason
     qtbot.keyClick(bar, Qt.Key.Key_A)                        # accept: refused, reason shown
-    assert fired == [] and "no pending shot" in bar.reason.text()
+    assert fired == [] and "no pending shot" in bar.reason.text() and bar.reason.isVisible()
     qtbot.keyClick(bar, Qt.Key.Key_C)
     assert fired == ["capture"]
     qtbot.mouseClick(bar.buttons["capture"], Qt.MouseButton.LeftButton)

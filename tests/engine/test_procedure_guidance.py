@@ -219,3 +219,29 @@ def test_a_real_carm_has_no_guidance_until_its_base_is_known_then_a_reference_po
     assert abs(r.joints_target.orbital) < 1e-9 and abs(r.joints_target.angular) < 1e-9   # AP: the beam up
     track(r.joints_target)
     assert out[-1].reached and max(abs(d.delta) for d in out[-1].deltas) < 1e-6
+
+
+def test_after_both_sides_the_prompt_says_both_are_done(quiet_stack):
+    """One side done: "select the other side"; both done: the report, not another side."""
+    stack, op, wait_for, ct = quiet_stack
+    for side in ("left", "right"):
+        op.act("select_side", side)
+        while op.state().step in ("ap", "inlet", "teardrop"):
+            go_to(op, op.guidance())
+            shoot_and_accept(op)
+        assert op.state().step == "drill", op.state().step
+        op.act("start_drilling")
+        op.act("drilling_done")
+        assert op.state().step == "verify"
+        op.act("select_view", "teardrop")
+        op.act("return_to", "teardrop")              # the guidance back to the accepted pose
+        go_to(op, op.guidance())
+        shoot_and_accept(op)
+        op.act("next")
+        st = op.state()
+        assert st.step == "done", st.step
+        if side == "left":
+            assert st.prompt.startswith("LEFT side complete — select the other side"), st.prompt
+        else:
+            assert st.prompt.startswith("Both sides complete"), st.prompt
+            assert {"left", "right"} <= set(st.summaries)

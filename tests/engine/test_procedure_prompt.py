@@ -12,6 +12,7 @@ def test_prompts_name_the_next_action_in_the_surgeons_words():
     assert prompt("left", "drill", None, True).startswith("Drilling")
     assert prompt("left", "verify", "hunting", False, "teardrop") == "Verify: find the Teardrop view, Capture, Accept"
     assert prompt("right", "done", None, False).startswith("RIGHT side complete")
+    assert prompt("right", "done", None, False, both_done=True).startswith("Both sides complete")
 
 
 def test_focus_puts_the_accepted_views_large_while_drilling():
