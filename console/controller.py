@@ -215,7 +215,7 @@ class ConsoleController(QObject):
         if side_changed and st.side and self.win.demo_controls is not None and self.stack.sim is not None:
             self.on_tool_controls(self.win.demo_controls.tool())     # the demo cannula goes to that side
         self.win.header.show_state(st)
-        self.win.stage.set_focus(st.focus)
+        self.win.set_focus(st.focus)
         self.win.workflow_bar.update_state(dict(st.allowed), st.side, st.step, dict(st.step_counts))
         self.win.confirm_bar.ask(st.confirm)
         self.win.xray_dialog.update_allowed(st.allowed)

@@ -172,14 +172,25 @@ class MainWindow(QMainWindow):
             self._scaled = True
             self.apply_scale(scale)
 
+    def set_focus(self, focus: str) -> None:
+        """The stage's focus ("hunting" | "views"), and the left column's room to match."""
+        self.focus = focus
+        self.stage.set_focus(focus)
+        self._compact_steps()
+
+    def _compact_steps(self) -> None:
+        """The step list shows the current step only (the header names it too) on a short
+        screen (1280 × 800), and while drilling or done: the guidance, the predicted screw and
+        its verdict stay above the fold."""
+        self.workflow_bar.set_compact_steps(getattr(self, "ui_scale", 1.0) < 0.85
+                                            or getattr(self, "focus", "hunting") == "views")
+
     def apply_scale(self, scale: float) -> None:
         """Type, buttons and columns for a window ``scale`` × a 1080-pixel-high one."""
         self.ui_scale = scale
         self.header.set_scale(scale)
         self.workflow_bar.set_scale(scale)
-        # a short screen (1280 × 800): the step list shows the current step only (the header
-        # names it too) so that the guidance and the predicted screw stay above the fold
-        self.workflow_bar.set_compact_steps(scale < 0.85)
+        self._compact_steps()
         for p in (self.drr_panel, self.pending_panel, *self.shot_panels.values()):
             p.set_scale(scale)
         self.left.setFixedWidth(int(round(380 * scale)) + 24)      # + the scroll bar: nothing clipped

@@ -90,9 +90,10 @@ class WorkflowBar(QWidget):
         self.set_scale(1.0)
 
     def set_compact_steps(self, compact: bool) -> None:
-        """Show only the current step's line (all of them when there is none)."""
-        self._compact_steps = bool(compact)
-        self.update_state(*self._last)
+        """Show only the current step's line (all of them before a side is chosen, none when done)."""
+        if bool(compact) != self._compact_steps:
+            self._compact_steps = bool(compact)
+            self.update_state(*self._last)
 
     def set_scale(self, scale: float) -> None:
         """Button heights and type for a window ``scale`` × 1080 px high (never below 48 px)."""
@@ -137,4 +138,5 @@ class WorkflowBar(QWidget):
             if lab.styleSheet() != style:          # re-styling costs milliseconds: only on change
                 lab.setStyleSheet(style)
             lab.setProperty("current", current)
-            lab.setVisible(current or not self._compact_steps or step not in self.step_labels)
+            # compact: the current step only; when done, none (the side's summary takes the room)
+            lab.setVisible(current or not self._compact_steps or (step not in self.step_labels and step != "done"))

@@ -241,3 +241,34 @@ def test_the_status_line_does_not_say_extracting_once_the_surface_is_in(window):
     window.status_text.setText("Capture stopped: disk full")
     window.on_surface(bone_surface(vol.hu, vol.affine))
     assert window.status_text.text() == "Capture stopped: disk full"
+
+
+@pytest.mark.parametrize("size", [(1920, 1080), (1280, 800)])
+def test_the_drill_verdict_stays_above_the_fold(qtbot, size):
+    """While drilling the verdict (OK / TIGHT / BREACH) is what the surgeon reads: with 72 px
+    buttons and the whole step list it was cut at the bottom of a 1080-line screen."""
+    from engine.procedure_events import AssessmentEvent
+
+    w = window_at(qtbot, size)
+    w.set_focus("views")
+    w.workflow_bar.update_state({}, "left", "drill", {"ap": 1, "inlet": 1, "teardrop": 2})
+    for b in w.return_buttons.values():
+        b.show()
+    w.assessment.show()
+    w.assessment.show_event(AssessmentEvent(t=0.0, side="left", kind="live", status="ok", verdict="tight",
+                                            colour="amber", diameters_mm={"60": 8.1, "90": 8.1},
+                                            narrowest_depth_mm={"60": 48.0, "90": 48.0},
+                                            planned_diameter_mm=7.5))
+    qtbot.wait(50)
+    v = w.assessment.verdict
+    assert v.isVisible() and v.text()
+    bottom = v.mapTo(w.left.viewport(), v.rect().bottomLeft()).y()
+    assert bottom <= w.left.viewport().height(), (bottom, w.left.viewport().height())
+    visible = [k for k, lab in w.workflow_bar.step_labels.items() if lab.isVisible()]
+    assert visible == ["drill"]                       # the header names the step; the room is the verdict's
+    w.workflow_bar.update_state({}, "left", "done", {"ap": 1, "inlet": 1, "teardrop": 2, "verify": 1})
+    assert not any(lab.isVisible() for lab in w.workflow_bar.step_labels.values())   # the summary's room
+    w.set_focus("hunting")
+    w.workflow_bar.update_state({}, "right", "teardrop", {"ap": 1, "inlet": 1})
+    visible = [k for k, lab in w.workflow_bar.step_labels.items() if lab.isVisible()]
+    assert visible == (["teardrop"] if size[1] < 900 else ["ap", "inlet", "teardrop", "drill", "verify"])
