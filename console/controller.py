@@ -250,10 +250,7 @@ class ConsoleController(QObject):
             self._show_pending(self.shots[st.pending])
         elif st.step == "done" and last:
             self._show_pending(last[-1], caption="LAST SHOT")  # the side's verification, kept in view
-            p.set_banner("Both sides complete — export the report (File menu)"
-                         if {"left", "right"} <= set(st.summaries or {}) else
-                         f"{st.side.upper()} side complete — select the other side, or "
-                         "export the report (File menu)", "warn")
+            p.set_banner(st.prompt, "warn")                    # the engine's words: this side, or both
         elif not st.pending:
             self._show_reference()
         if st.capture_stopped:

@@ -50,6 +50,8 @@ class MainWindow(QMainWindow):
         self.cfg = cfg
         self.ct = None
         self.ui_scale = 1.0
+        self.focus = "hunting"                 # the stage's focus (engine.procedure_prompt.focus)
+        self._progress_text = self._ct_text = ""   # the status line's loading message, the CT's line
         self.setWindowTitle(TITLE)
         central = QWidget(self)
         outer = QVBoxLayout(central)
@@ -182,8 +184,7 @@ class MainWindow(QMainWindow):
         """The step list shows the current step only (the header names it too) on a short
         screen (1280 × 800), and while drilling or done: the guidance, the predicted screw and
         its verdict stay above the fold."""
-        self.workflow_bar.set_compact_steps(getattr(self, "ui_scale", 1.0) < 0.85
-                                            or getattr(self, "focus", "hunting") == "views")
+        self.workflow_bar.set_compact_steps(self.ui_scale < 0.85 or self.focus == "views")
 
     def apply_scale(self, scale: float) -> None:
         """Type, buttons and columns for a window ``scale`` × a 1080-pixel-high one."""
@@ -286,8 +287,8 @@ class MainWindow(QMainWindow):
         """The bone surface for the 3D view is ready."""
         self.view3d.set_bone_surface(poly)
         self.progress.hide()
-        if self.status_text.text() == getattr(self, "_progress_text", None):   # not "Extracting ..." for ever
-            self.status_text.setText(getattr(self, "_ct_text", ""))
+        if self._progress_text and self.status_text.text() == self._progress_text:   # not "Extracting ..." for ever
+            self.status_text.setText(self._ct_text)
         self.ready.emit()
 
     def on_ct_failed(self, message: str):

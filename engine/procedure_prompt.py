@@ -43,5 +43,5 @@ def prompt(side: Optional[str], step: Optional[str], view_state: Optional[str], 
     if step == "done":
         if both_done:
             return "Both sides complete — export the report (File menu)"
-        return f"{side.upper()} side complete — select the other side, or export the report"
+        return f"{side.upper()} side complete — select the other side, or export the report (File menu)"
     return ""
