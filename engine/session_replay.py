@@ -33,7 +33,12 @@ def read_header(folder: Path) -> dict:
     try:
         header = json.loads((folder / SESSION_FILE).read_bytes())
     except FileNotFoundError:
-        raise SessionError(folder, f"not a session folder (no {SESSION_FILE})") from None
+        try:
+            inner = sorted(p for p in folder.iterdir() if (p / SESSION_FILE).is_file())[:3]
+        except OSError:
+            inner = []
+        hint = f"; the session in it: {', '.join(map(str, inner))}" if inner else ""   # an autopilot's DIR
+        raise SessionError(folder, f"not a session folder (no {SESSION_FILE}){hint}") from None
     except (OSError, ValueError) as exc:
         raise SessionError(folder, f"{SESSION_FILE} unreadable ({exc})") from None
     if not isinstance(header, dict) or header.get("schema") != SCHEMA:

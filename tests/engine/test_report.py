@@ -233,6 +233,12 @@ def test_report_cli_text_and_errors(session_dir, tmp_path, capsys):
         assert main.main(["report", str(folder)]) == 2
         err = capsys.readouterr().err
         assert err.startswith("error: ") and words in err and err.count("\n") == 1
+    outer = tmp_path / "autopilot-out"                   # an autopilot's --out DIR holds DIR/session
+    outer.mkdir()
+    (outer / "session").symlink_to(session_dir, target_is_directory=True)
+    assert main.main(["report", str(outer)]) == 2
+    err = capsys.readouterr().err
+    assert "not a session folder" in err and str(outer / "session") in err and err.count("\n") == 1
 
 
 def test_report_honours_include_patient_identity_from_config(session_dir, tmp_path, capsys):
