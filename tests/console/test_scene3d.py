@@ -291,8 +291,15 @@ def test_the_scene_thread_and_its_software_renderer_run_at_background_priority(q
     from engine import thread_priority as tp
 
     def pipes():
-        names = {int(t): open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")}
-        return {t for t, name in names.items() if name.startswith("llvmpipe")}
+        found = set()
+        for t in os.listdir("/proc/self/task"):
+            try:                                           # a thread may end between the list and the read
+                with open(f"/proc/self/task/{t}/comm") as f:
+                    if f.read().startswith("llvmpipe"):
+                        found.add(int(t))
+            except OSError:
+                pass
+        return found
 
     before = pipes()
     tp.configure(7)
