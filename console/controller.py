@@ -356,8 +356,7 @@ class ConsoleController(QObject):
         p.info.setText(f"shot {ev.shot_id}")
         p.set_banner(None if ev.overlay_ok else "Flagged shot: no overlay (" + "; ".join(ev.reasons) + ")", "warn")
         if ev.frustum is not None:
-            self.win.view3d.set_shot(key, ev.frustum, ev.display)
-            self.win.view3d.request_render()
+            self.win.view3d.set_shot(key, ev.frustum, ev.display)     # it brings its own frame
 
     def _accepted_caption(self, key: str, sid: str) -> str:
         """"ACCEPTED AP · LEFT", or "· BOTH SIDES" for a view accepted for both (the AP and
@@ -397,7 +396,6 @@ class ConsoleController(QObject):
         if ev.still and ev.frustum is not None and now - self._last_3d > self.win.view3d.min_interval_s:
             self._last_3d = now
             self.win.view3d.set_live_frustum(ev.frustum)
-            self.win.view3d.request_render()
 
     def on_preview_status(self, ev: PreviewStatusEvent):
         text = PREVIEW_BANNERS.get(ev.status)
@@ -439,7 +437,6 @@ class ConsoleController(QObject):
                 self._last_tool_3d = now
                 self._drawn_tool = (np.array(ev.tip_pre), np.array(ev.axis_pre))
                 self.win.view3d.set_cannula(ev.tip_pre, ev.axis_pre)
-                self.win.view3d.request_render()
 
     def on_side_check(self, ev: SideCheckEvent):
         self.side_mismatch = ev.warning

@@ -64,6 +64,7 @@ class View3D(QWidget):
         self._radius = 300.0
         self._closed = False
         self._started = False
+        self._min_interval = self.scene.min_interval_s     # at rest; set_max_rate changes it
         self._drag: tuple | None = None
         self._items: dict[str, list] = {}      # the scene thread's actors by key
 
@@ -77,7 +78,7 @@ class View3D(QWidget):
         if not self.scene.start():
             self.update()
             return False
-        self.scene.min_interval_s = getattr(self, "_min_interval", self.scene.min_interval_s)
+        self.scene.min_interval_s = self._min_interval
         self.scene.resize(*self._pixel_size())
         self.scene.post(self._warm_up, render=True)
         return True
@@ -222,7 +223,7 @@ class View3D(QWidget):
 
     def _end_drag(self):
         self._drag = None
-        self.scene.min_interval_s = getattr(self, "_min_interval", 1 / 3.0)
+        self.scene.min_interval_s = self._min_interval
 
     def hideEvent(self, ev):
         """Hidden (another image full screen): no frames, and a drag whose release never came ends."""
